@@ -1,0 +1,286 @@
+"""The simple dummy: 14 rigid segments joined by ball joints (the paper's first model).
+
+World frame
+-----------
+Metres, z up, floor at z = 0. At heading 0 the dummy faces +x and its left side is +y.
+
+Segments (index, name, parent, where it hangs, rest direction in the parent frame)
+--------------------------------------------------------------------------------
+=====  ================  ================  =========  =========================
+index  name              parent            hangs at   rest direction
+=====  ================  ================  =========  =========================
+0      breast            (root)            root       +z (the trunk)
+1      neck              breast            top        +z
+2      right shoulder    breast            top        -y
+3      left shoulder     breast            top        +y
+4      right upper arm   right shoulder    end        -z
+5      left upper arm    left shoulder     end        -z
+6      right forearm     right upper arm   end        -z
+7      left forearm      left upper arm    end        -z
+8      right pelvis      breast            root       (0, -0.09, -0.07) normalised
+9      left pelvis       breast            root       (0, +0.09, -0.07) normalised
+10     right thigh       right pelvis      end        -z
+11     left thigh        left pelvis       end        -z
+12     right shank       right thigh       end        -z
+13     left shank        left thigh        end        -z
+=====  ================  ================  =========  =========================
+
+Each segment is a solid about its axis from its start to its end point: a
+cylinder of the listed radius, except the breast, whose cross-section is a
+rectangle with rounded corners (depth along the body's forward axis, width
+along its left axis). Lengths and widths follow average adult male
+anthropometry; the standing body without the head is 1.50 m high.
+
+Posture layout (32 parameters)
+------------------------------
+======  =====================================================================
+index   meaning
+======  =====================================================================
+0-2     (x, y, z) of the root: the bottom centre of the breast (mid-hip level)
+3       breast heading: twist about the world z axis (the extra trunk angle)
+4       breast flexion: rotation about the body's left axis (+ bends forward)
+5       breast lateral bend: rotation about the body's forward axis
+6 + 2k  first angle of segment k + 1 (k = 0..12)
+7 + 2k  second angle of segment k + 1
+======  =====================================================================
+
+A segment's frame is its parent's frame times ``Rot(a1, angle1) @ Rot(a2, angle2)``
+with two fixed axes ``a1, a2`` perpendicular to its rest direction (see
+``SEGMENTS``); the breast's frame is ``Rz(heading) @ Ry(flexion) @ Rx(bend)``.
+Every rotation is a product of axis rotations, so forward kinematics is smooth
+in all 32 parameters (no poles, finite gradients everywhere). The zero posture
+stands upright at the origin (root at z = 0) with arms hanging and legs
+straight; :meth:`SimpleDummy.standing_pose` lifts it onto the floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchcap.rotations import axis_rotation
+
+N_PARAMS = 32
+N_SEGMENTS = 14
+
+SEGMENT_NAMES = (
+    "breast",
+    "neck",
+    "right shoulder",
+    "left shoulder",
+    "right upper arm",
+    "left upper arm",
+    "right forearm",
+    "left forearm",
+    "right pelvis",
+    "left pelvis",
+    "right thigh",
+    "left thigh",
+    "right shank",
+    "left shank",
+)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One rigid segment: its place in the tree, its solid and its two joint angles."""
+
+    name: str
+    parent: int  # -1 for the root segment
+    hangs_at: str  # "start" or "end" of the parent ("root" for the breast)
+    rest_direction: tuple[float, float, float]  # unit axis in the parent's frame at zero angles
+    length: float  # metres, start to end along the axis
+    radius: float  # cylinder radius (for the breast: unused, see TRUNK_*)
+    axes: tuple[str, str]  # rotation axes of the two joint angles, in the parent's frame
+    limits: tuple[tuple[float, float], tuple[float, float]]  # radians, for the two angles
+    flexion_sign: float = 1.0  # documentation aid: sign of angle 1 for "flexion"
+
+
+def _unit(v: tuple[float, float, float]) -> tuple[float, float, float]:
+    n = math.sqrt(sum(c * c for c in v))
+    return tuple(c / n for c in v)  # type: ignore[return-value]
+
+
+# Trunk cross-section: half depth (body forward axis), half width (left axis), corner radius.
+TRUNK_HALF_DEPTH = 0.105
+TRUNK_HALF_WIDTH = 0.160
+TRUNK_CORNER_RADIUS = 0.050
+
+_PELVIS_R = _unit((0.0, -0.09, -0.07))
+_PELVIS_L = _unit((0.0, 0.09, -0.07))
+_PELVIS_LEN = math.hypot(0.09, 0.07)
+
+SEGMENTS: tuple[Segment, ...] = (
+    Segment("breast", -1, "root", (0.0, 0.0, 1.0), 0.46, 0.0, ("y", "x"), ((-0.5, 1.6), (-0.6, 0.6))),
+    Segment("neck", 0, "end", (0.0, 0.0, 1.0), 0.12, 0.058, ("y", "x"), ((-0.6, 0.8), (-0.5, 0.5))),
+    Segment("right shoulder", 0, "end", (0.0, -1.0, 0.0), 0.20, 0.052, ("x", "z"), ((-0.35, 0.35), (-0.35, 0.35))),
+    Segment("left shoulder", 0, "end", (0.0, 1.0, 0.0), 0.20, 0.052, ("x", "z"), ((-0.35, 0.35), (-0.35, 0.35))),
+    # upper arm: angle 1 about y (negative swings the arm forward), angle 2 about x (abduction)
+    Segment("right upper arm", 2, "end", (0.0, 0.0, -1.0), 0.30, 0.045, ("y", "x"), ((-3.0, 1.0), (-2.8, 0.1))),
+    Segment("left upper arm", 3, "end", (0.0, 0.0, -1.0), 0.30, 0.045, ("y", "x"), ((-3.0, 1.0), (-0.1, 2.8))),
+    # forearm (with hand): angle 1 is the elbow (negative flexes), angle 2 a small side play
+    Segment("right forearm", 4, "end", (0.0, 0.0, -1.0), 0.29, 0.036, ("y", "x"), ((-2.6, 0.0), (-0.3, 0.3))),
+    Segment("left forearm", 5, "end", (0.0, 0.0, -1.0), 0.29, 0.036, ("y", "x"), ((-2.6, 0.0), (-0.3, 0.3))),
+    Segment("right pelvis", 0, "start", _PELVIS_R, _PELVIS_LEN, 0.070, ("x", "z"), ((-0.25, 0.25), (-0.25, 0.25))),
+    Segment("left pelvis", 0, "start", _PELVIS_L, _PELVIS_LEN, 0.070, ("x", "z"), ((-0.25, 0.25), (-0.25, 0.25))),
+    # thigh: angle 1 about y (negative flexes the hip, thigh forward), angle 2 about x (abduction)
+    Segment("right thigh", 8, "end", (0.0, 0.0, -1.0), 0.43, 0.068, ("y", "x"), ((-2.2, 0.6), (-0.8, 0.3))),
+    Segment("left thigh", 9, "end", (0.0, 0.0, -1.0), 0.43, 0.068, ("y", "x"), ((-2.2, 0.6), (-0.3, 0.8))),
+    # shank: angle 1 is the knee (positive flexes, foot backwards), angle 2 a small side play
+    Segment("right shank", 10, "end", (0.0, 0.0, -1.0), 0.42, 0.050, ("y", "x"), ((0.0, 2.5), (-0.15, 0.15))),
+    Segment("left shank", 11, "end", (0.0, 0.0, -1.0), 0.42, 0.050, ("y", "x"), ((0.0, 2.5), (-0.15, 0.15))),
+)
+
+ROOT_LIMITS = ((-3.0, 3.0), (-3.0, 3.0), (0.0, 2.5))
+HEADING_LIMITS = (-8.0 * math.pi, 8.0 * math.pi)
+# Lift that puts the ends of straight legs 2 mm above the floor.
+STANDING_ROOT_HEIGHT = 0.07 + 0.43 + 0.42 + 0.002
+
+
+def param_index(segment: str, angle: int) -> int:
+    """Index in the 32-vector of ``angle`` (0 or 1) of a segment other than the breast.
+
+    >>> param_index("neck", 0), param_index("left shank", 1)
+    (6, 31)
+    """
+    j = SEGMENT_NAMES.index(segment)
+    if j == 0:
+        raise ValueError("the breast has parameters 3 (heading), 4 (flexion), 5 (bend)")
+    return 6 + 2 * (j - 1) + angle
+
+
+def parameter_names() -> list[str]:
+    """Column names of the 32 posture parameters, in layout order."""
+    names = ["root_x", "root_y", "root_z", "breast_heading", "breast_flexion", "breast_bend"]
+    for seg in SEGMENTS[1:]:
+        key = seg.name.replace(" ", "_")
+        names += [f"{key}_{seg.axes[0]}", f"{key}_{seg.axes[1]}"]
+    return names
+
+
+def _limit_table() -> tuple[list[float], list[float]]:
+    lo = [ROOT_LIMITS[i][0] for i in range(3)] + [HEADING_LIMITS[0]]
+    hi = [ROOT_LIMITS[i][1] for i in range(3)] + [HEADING_LIMITS[1]]
+    for seg in SEGMENTS:
+        for a in range(2):
+            lo.append(seg.limits[a][0])
+            hi.append(seg.limits[a][1])
+    return lo, hi
+
+
+def _solid_frame_offset(rest_direction: tuple[float, float, float]) -> torch.Tensor:
+    """Constant rotation whose third column is ``rest_direction``: maps solid-local z to the axis.
+
+    For axes along +-z the local x stays the body's forward axis (so the trunk's
+    depth lies along forward and its width along left).
+    """
+    d = torch.tensor(rest_direction, dtype=torch.float64)
+    ref = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    if abs(float(d @ ref)) > 0.9:
+        ref = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    x = ref - (ref @ d) * d
+    x = x / x.norm()
+    y = torch.linalg.cross(d, x)
+    return torch.stack([x, y, d], dim=1)
+
+
+@dataclass
+class Skeleton:
+    """Forward-kinematics output for a batch of postures.
+
+    Attributes:
+        starts: ``(B, J, 3)`` segment start points (world, metres).
+        ends: ``(B, J, 3)`` segment end points.
+        frames: ``(B, J, 3, 3)`` solid frames: columns are the solid's local x, y and
+            its axis (start to end) in world coordinates.
+    """
+
+    starts: torch.Tensor
+    ends: torch.Tensor
+    frames: torch.Tensor
+
+    @property
+    def axes(self) -> torch.Tensor:
+        """``(B, J, 2, 3)`` start and end points together."""
+        return torch.stack([self.starts, self.ends], dim=-2)
+
+
+class SimpleDummy(torch.nn.Module):
+    """The paper's simple dummy: constants as buffers, posture in :meth:`forward`.
+
+    >>> body = SimpleDummy()
+    >>> body(torch.zeros(2, 32)).axes.shape
+    torch.Size([2, 14, 2, 3])
+    """
+
+    names = SEGMENT_NAMES
+    n_params = N_PARAMS
+
+    def __init__(self) -> None:
+        super().__init__()
+        lo, hi = _limit_table()
+        self.register_buffer("lower_limits", torch.tensor(lo, dtype=torch.float64))
+        self.register_buffer("upper_limits", torch.tensor(hi, dtype=torch.float64))
+        self.register_buffer("lengths", torch.tensor([s.length for s in SEGMENTS], dtype=torch.float64))
+        self.register_buffer("radii", torch.tensor([s.radius for s in SEGMENTS], dtype=torch.float64))
+        self.register_buffer("rest_directions", torch.tensor([s.rest_direction for s in SEGMENTS], dtype=torch.float64))
+        self.register_buffer("solid_offsets", torch.stack([_solid_frame_offset(s.rest_direction) for s in SEGMENTS]))
+        self.trunk = (TRUNK_HALF_DEPTH, TRUNK_HALF_WIDTH, TRUNK_CORNER_RADIUS)
+
+    # --- kinematics -------------------------------------------------------------------------
+    def forward(self, poses: torch.Tensor) -> Skeleton:
+        """Batched forward kinematics.
+
+        Args:
+            poses: ``(B, 32)`` postures (layout in the module docstring).
+
+        Returns:
+            :class:`Skeleton` with ``(B, J, ...)`` tensors in the dtype of ``poses``.
+        """
+        if poses.shape[-1] != N_PARAMS:
+            raise ValueError(f"poses must have {N_PARAMS} parameters in the last dimension, got {tuple(poses.shape)}")
+        dtype = poses.dtype
+        root = poses[:, 0:3]
+        heading, flexion, bend = poses[:, 3], poses[:, 4], poses[:, 5]
+        rest = self.rest_directions.to(dtype)
+        lengths = self.lengths.to(dtype)
+        rot = [axis_rotation("z", heading) @ axis_rotation("y", flexion) @ axis_rotation("x", bend)]
+        starts = [root]
+        ends = [root + lengths[0] * (rot[0] @ rest[0])]
+        for j in range(1, N_SEGMENTS):
+            seg = SEGMENTS[j]
+            k = 6 + 2 * (j - 1)
+            local = axis_rotation(seg.axes[0], poses[:, k]) @ axis_rotation(seg.axes[1], poses[:, k + 1])
+            r = rot[seg.parent] @ local
+            start = ends[seg.parent] if seg.hangs_at == "end" else starts[seg.parent]
+            rot.append(r)
+            starts.append(start)
+            ends.append(start + lengths[j] * (r @ rest[j]))
+        rotations = torch.stack(rot, dim=1)  # (B, J, 3, 3)
+        frames = rotations @ self.solid_offsets.to(dtype)
+        return Skeleton(torch.stack(starts, 1), torch.stack(ends, 1), frames)
+
+    # --- postures ---------------------------------------------------------------------------
+    def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0, dtype=torch.float64) -> torch.Tensor:
+        """The standard standing posture ``(32,)``: upright, arms hanging, feet on the floor."""
+        pose = torch.zeros(N_PARAMS, dtype=dtype)
+        pose[0], pose[1] = float(position_xy[0]), float(position_xy[1])
+        pose[2] = STANDING_ROOT_HEIGHT
+        pose[3] = heading
+        return pose
+
+    def clamp(self, poses: torch.Tensor) -> torch.Tensor:
+        """Project ``(B, 32)`` postures onto the joint limits (box clamp)."""
+        return torch.maximum(torch.minimum(poses, self.upper_limits.to(poses.dtype)), self.lower_limits.to(poses.dtype))
+
+    def limit_penalty(self, poses: torch.Tensor) -> torch.Tensor:
+        """Differentiable joint-limit penalty ``(B,)``: sum of squared excess over the limits (rad^2 / m^2)."""
+        lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
+        return (torch.relu(lo - poses) ** 2 + torch.relu(poses - hi) ** 2).sum(-1)
+
+    def within_limits(self, poses: torch.Tensor, tol: float = 1e-9) -> torch.Tensor:
+        """``(B,)`` booleans: every parameter inside its limits."""
+        lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
+        return ((poses >= lo - tol) & (poses <= hi + tol)).all(-1)

@@ -1,0 +1,224 @@
+"""The ``torchcap`` command: thin wrappers that parse, call the library and write.
+
+A user's mistake (bad file, option or value) ends with ``torchcap: error: ...``
+and exit status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import torch
+
+from torchcap.errors import TorchcapError
+
+
+def _positive_size(text: str) -> int:
+    value = int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError("must be positive")
+    return value
+
+
+# --- render ---------------------------------------------------------------------------------
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from torchcap import rigs as rig_presets
+    from torchcap.body import SimpleDummy
+    from torchcap.calibration import write_calibration
+    from torchcap.io import frame_name, parse_frames, write_mask, write_poses
+    from torchcap.motions import motion
+    from torchcap.silhouettes import render
+    from torchcap.volume import union_volume
+
+    body = SimpleDummy()
+    poses = motion(args.motion, body)
+    frame_ids = list(range(poses.shape[0]))
+    sel = parse_frames(args.frames)
+    if sel is not None:
+        frame_ids = frame_ids[sel]
+        if not frame_ids:
+            raise TorchcapError(f"--frames {args.frames} selects no frame of {args.motion} ({poses.shape[0]} frames)")
+        poses = poses[frame_ids]
+    rigs = rig_presets.preset_rigs(args.rig, poses, tuple(args.size))
+    out = Path(args.out)
+    (out / "masks").mkdir(parents=True, exist_ok=True)
+    write_calibration(rigs[0], out / "calibration.toml")
+    if rig_presets.is_moving(args.rig):
+        (out / "calibration").mkdir(exist_ok=True)
+        for f, rig in zip(frame_ids, rigs):
+            write_calibration(rig, out / "calibration" / f"{frame_name(f)}.toml")
+    write_poses(poses, out / "poses.csv", frame_ids)
+    for name in rigs[0].names:
+        (out / "masks" / name).mkdir(exist_ok=True)
+    start = time.perf_counter()
+    seconds = 0.0
+    pixels = []
+    for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
+        t0 = time.perf_counter()
+        sil = render(body, poses[i:i + 8], rigs[i:i + 8])
+        seconds += time.perf_counter() - t0
+        for k in range(sil.shape[0]):
+            for c, name in enumerate(rigs[0].names):
+                w, h = (int(s) for s in rigs[i + k].sizes[c])
+                write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
+        pixels.append(sil.sum((2, 3)).to(torch.float64))
+    total = time.perf_counter() - start
+    volume = union_volume(body, poses)
+    pix = torch.cat(pixels)
+    print(f"rendered {args.motion}: {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
+          f"at {args.size[0]}x{args.size[1]} into {out}")
+    print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
+    print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
+    print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
+    return 0
+
+
+def cmd_mesh(args: argparse.Namespace) -> int:
+    from torchcap.body import SimpleDummy
+    from torchcap.mesh import posture_mesh
+    from torchcap.motions import motion
+
+    body = SimpleDummy()
+    poses = motion(args.motion, body)
+    if not 0 <= args.frame < poses.shape[0]:
+        raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
+    mesh = posture_mesh(body, poses[args.frame])
+    mesh.export(args.out)
+    print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles")
+    return 0
+
+
+# --- carve --------------------------------------------------------------------------------
+
+
+def _bounds(values) -> tuple[float, ...]:
+    from torchcap.rigs import STUDIO_BOUNDS
+
+    return STUDIO_BOUNDS if values is None else tuple(values)
+
+
+def _ply_path(out: str, frame: int, several: bool) -> Path:
+    path = Path(out)
+    return path.with_name(f"{path.stem}_{frame:06d}{path.suffix or '.ply'}") if several else path
+
+
+def _warn_blind_cameras(rig, bounds) -> None:
+    from torchcap.carve import cameras_seeing
+
+    seen = cameras_seeing(rig, bounds)
+    for name, ok in zip(rig.names, seen.tolist()):
+        if not ok:
+            print(f"torchcap: warning: camera {name} sees none of the carving bounds {list(bounds)}; "
+                  "every voxel will be carved away", file=sys.stderr)
+
+
+def cmd_carve(args: argparse.Namespace) -> int:
+    from torchcap.cameras import RigBatch
+    from torchcap.carve import carve
+    from torchcap.grid import VoxelGrid
+    from torchcap.io import first_rig, mask_frames, read_masks, read_rigs, select_frames
+
+    bounds = _bounds(args.bounds)
+    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
+    rig0 = first_rig(args.calib)
+    masks_dir = Path(args.masks)
+    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
+    rigs = read_rigs(args.calib, frames)
+    _warn_blind_cameras(rigs[0], bounds)
+    if not args.json:
+        print(f"carving {len(frames)} frame(s), {len(rig0)} cameras, {args.voxel:g} mm voxels "
+              f"({grid.shape[0]} x {grid.shape[1]} x {grid.shape[2]})")
+        print(f"{'frame':>6} {'inner_voxels':>12} {'boundary_voxels':>15} {'volume_m3':>10} "
+              f"{'connected_m3':>12} {'components':>10}")
+    formats = None
+    for start in range(0, len(frames), args.batch):
+        part = frames[start:start + args.batch]
+        masks, fmt = read_masks(masks_dir, rig0, part)
+        formats = fmt if formats is None else formats + fmt
+        hulls = carve(masks, RigBatch.stack(rigs[start:start + len(part)]), [grid])
+        for frame, hull in zip(part, hulls):
+            connected = hull.connected()
+            n_comp = int(hull.component_labels().max()) + 1 if hull.boundary_voxels else 0
+            row = {"frame": frame, "inner_voxels": hull.inner_voxels, "boundary_voxels": hull.boundary_voxels,
+                   "volume_m3": round(hull.volume_m3, 9), "connected_volume_m3": round(connected.volume_m3, 9),
+                   "components": n_comp}
+            if args.json:
+                print(json.dumps(row), flush=True)
+            else:
+                print(f"{frame:>6} {hull.inner_voxels:>12} {hull.boundary_voxels:>15} {hull.volume_m3:>10.5f} "
+                      f"{connected.volume_m3:>12.5f} {n_comp:>10}", flush=True)
+            if args.out:
+                (connected if args.connected_only else hull).to_ply(_ply_path(args.out, frame, len(frames) > 1))
+    if formats and not args.json:
+        print("masks read: " + ", ".join(f"{n} {name}" for name, n in sorted(formats.items())))
+    return 0
+
+
+def _add_carve(sub) -> None:
+    p = sub.add_parser("carve", help="carve voxel visual hulls from a calibration file and silhouette masks")
+    p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
+    p.add_argument("--masks", required=True, help="folder with one sub-folder of PNG masks per camera")
+    p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
+    p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="carving bounds in metres (default: the 4 m x 4 m active area, 0 to 2.2 m high)")
+    p.add_argument("--frames", help="frame range a:b[:step] (frame numbers, b excluded)")
+    p.add_argument("--out", help="write the hull's boundary surface as PLY (one file per frame when several)")
+    p.add_argument("--connected-only", action="store_true",
+                   help="write only the component the paper's tracker keeps (the largest) to --out")
+    p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
+    p.add_argument("--batch", type=_positive_size, default=8, help="frames carved per call (memory)")
+    p.set_defaults(func=cmd_carve)
+
+
+# --- parser -----------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from torchcap.motions import MOTIONS
+
+    parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
+                                     "render a dummy in a virtual studio, carve visual hulls, fit, report.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("render", help="render a built-in motion's silhouettes in a rig (masks, calibration, poses)")
+    p.add_argument("--motion", required=True, choices=list(MOTIONS))
+    p.add_argument("--rig", required=True, help="preset names joined by '+', e.g. P1+top")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"))
+    p.add_argument("--frames", help="frame range a:b (b excluded)")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("mesh", help="export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)")
+    p.add_argument("--motion", required=True, choices=list(MOTIONS))
+    p.add_argument("--frame", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_mesh)
+
+    _add_carve(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("default")
+            return args.func(args)
+    except TorchcapError as err:
+        print(f"torchcap: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("torchcap: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""Exact distances from points to the dummy's solids, batched.
+
+Every segment's solid lives in its solid frame (:class:`torchcap.body.Skeleton`):
+local z along the axis from 0 (start) to the segment length, local x forward and
+local y left for the trunk. Signed distances are negative inside.
+
+Norms use :func:`safe_norm`, whose gradient is zero (not NaN) at the origin, so
+points on an axis or exactly on a surface keep finite gradients.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from torchcap.body import SimpleDummy, Skeleton
+
+
+def safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """Euclidean norm over ``dim`` with a finite (zero) gradient at the zero vector."""
+    sq = (x * x).sum(dim)
+    positive = sq > 0
+    return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+
+
+def to_local(points: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+    """Points in every segment's solid frame.
+
+    Args:
+        points: ``(B, N, 3)`` world points.
+        skeleton: forward kinematics of ``B`` postures.
+
+    Returns:
+        ``(B, N, J, 3)`` local coordinates.
+    """
+    rel = points[:, :, None, :] - skeleton.starts[:, None, :, :]  # (B, N, J, 3)
+    return torch.einsum("bjkc,bnjk->bnjc", skeleton.frames, rel)
+
+
+def _extrude(section_sdf: torch.Tensor, height: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
+    """Exact SDF of a 2D section (signed distance ``section_sdf``) extruded over z in [0, length]."""
+    wz = (height - 0.5 * length).abs() - 0.5 * length
+    w = torch.stack([section_sdf, wz], -1)
+    return torch.clamp(w.amax(-1), max=0.0) + safe_norm(torch.clamp(w, min=0.0))
+
+
+def cylinder_sdf(local: torch.Tensor, radius: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
+    """Signed distance to a capped cylinder about local z from 0 to ``length``.
+
+    Args:
+        local: ``(*, 3)`` local points; ``radius`` and ``length`` broadcast against ``(*)``.
+
+    Returns:
+        ``(*)`` signed distances (negative inside).
+    """
+    return _extrude(safe_norm(local[..., :2]) - radius, local[..., 2], length)
+
+
+def rounded_rectangle_sdf(xy: torch.Tensor, half_x: float, half_y: float, corner: float) -> torch.Tensor:
+    """Exact signed distance ``(*)`` to a rectangle with rounded corners, ``xy`` of shape ``(*, 2)``."""
+    inner = torch.tensor([half_x - corner, half_y - corner], dtype=xy.dtype, device=xy.device)
+    q = xy.abs() - inner
+    return safe_norm(torch.clamp(q, min=0.0)) + torch.clamp(q.amax(-1), max=0.0) - corner
+
+
+def trunk_sdf(local: torch.Tensor, body: SimpleDummy) -> torch.Tensor:
+    """Signed distance ``(*)`` to the trunk prism, ``local`` of shape ``(*, 3)`` in the breast's frame."""
+    half_depth, half_width, corner = body.trunk
+    section = rounded_rectangle_sdf(local[..., :2], half_depth, half_width, corner)
+    return _extrude(section, local[..., 2], body.lengths[0].to(local.dtype))
+
+
+def solid_sdf(body: SimpleDummy, local: torch.Tensor, solid: torch.Tensor) -> torch.Tensor:
+    """Signed distance to one given solid per row, in that solid's local frame.
+
+    Args:
+        local: ``(P, M, 3)`` points in the frame of solid ``solid[p]``.
+        solid: ``(P,)`` segment indices.
+
+    Returns:
+        ``(P, M)``.
+    """
+    dtype = local.dtype
+    radius = body.radii.to(dtype)[solid][:, None]
+    length = body.lengths.to(dtype)[solid][:, None]
+    out = cylinder_sdf(local, radius, length)
+    is_trunk = solid == 0
+    if bool(is_trunk.any()):
+        out[is_trunk] = trunk_sdf(local[is_trunk], body)
+    return out
+
+
+def bounding_radii(body: SimpleDummy) -> torch.Tensor:
+    """``(J,)`` radius of the sphere about each segment's midpoint that contains its solid."""
+    half_depth, half_width, _ = body.trunk
+    section = body.radii.clone()
+    section[0] = (half_depth**2 + half_width**2) ** 0.5
+    return torch.sqrt((0.5 * body.lengths) ** 2 + section**2)
+
+
+def segment_sdf(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
+    """Signed distance from each point to each segment's solid.
+
+    Args:
+        points: ``(B, N, 3)`` world points; ``skeleton`` from ``body(poses)`` with ``B`` rows.
+
+    Returns:
+        ``(B, N, J)``, negative inside the solid.
+    """
+    local = to_local(points, skeleton)  # (B, N, J, 3)
+    dtype = points.dtype
+    limbs = cylinder_sdf(local[:, :, 1:], body.radii[1:].to(dtype), body.lengths[1:].to(dtype))
+    trunk = trunk_sdf(local[:, :, 0], body)
+    return torch.cat([trunk[..., None], limbs], dim=-1)
+
+
+def surface_distance(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
+    """Unsigned distance ``(B, N, J)`` from each point to each segment's surface (exact)."""
+    return segment_sdf(body, skeleton, points).abs()
+
+
+def axis_distance(skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
+    """Distance ``(B, N, J)`` from each point to each segment's axis (the line segment start-end)."""
+    start = skeleton.starts[:, None]  # (B, 1, J, 3)
+    seg = (skeleton.ends - skeleton.starts)[:, None]
+    rel = points[:, :, None, :] - start  # (B, N, J, 3)
+    t = ((rel * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+    return safe_norm(rel - t[..., None] * seg)
+
+
+def inside_count(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
+    """``(B, N)`` number of solids containing each point (sdf <= 0)."""
+    return (segment_sdf(body, skeleton, points) <= 0).sum(-1)
