@@ -288,8 +288,6 @@ def boundary_mesh(hull: Hull):
                 c[axis], c[a], c[b] = side, da, db
                 corners.append(c)
             quad = torch.stack(corners)  # (4, 3) offsets
-            if (side == 0) == ((axis % 2) == 0) ^ False:
-                pass
             verts = index[draw][:, None, :] + quad[None]  # (F, 4, 3)
             # orient outward: right-handed (a, b, axis) cycles give +axis normals
             outward_positive = ((a, b, axis) in ((0, 1, 2), (1, 2, 0), (2, 0, 1)))

@@ -1,0 +1,127 @@
+"""Exact distances against an independent construction: the minimum over each solid's surface pieces."""
+
+import itertools
+import math
+
+import pytest
+import torch
+
+from torchcap import SimpleDummy
+from torchcap.distances import axis_distance, segment_sdf, surface_distance, to_local
+from torchcap.testing import random_poses
+
+
+def _dist_to_disc_region(r, radius):
+    return max(r - radius, 0.0)
+
+
+def _rr_outline_distance(x, y, hx, hy, rc):
+    """2D distance from (x, y) to the outline of a rounded rectangle: 4 edges and 4 arcs, one by one."""
+    best = math.inf
+    edges = [((-(hx - rc), hy), (hx - rc, hy)), ((-(hx - rc), -hy), (hx - rc, -hy)),
+             ((hx, -(hy - rc)), (hx, hy - rc)), ((-hx, -(hy - rc)), (-hx, hy - rc))]
+    for (ax, ay), (bx, by) in edges:
+        dx, dy = bx - ax, by - ay
+        t = max(0.0, min(1.0, ((x - ax) * dx + (y - ay) * dy) / (dx * dx + dy * dy)))
+        best = min(best, math.hypot(x - ax - t * dx, y - ay - t * dy))
+    for sx, sy in itertools.product((-1, 1), (-1, 1)):
+        cx, cy = sx * (hx - rc), sy * (hy - rc)
+        ang = math.atan2(y - cy, x - cx)
+        # the arc of this corner spans the quadrant facing (sx, sy)
+        lo = {(1, 1): 0.0, (-1, 1): math.pi / 2, (-1, -1): -math.pi, (1, -1): -math.pi / 2}[(sx, sy)]
+        if lo <= ang <= lo + math.pi / 2 or (sx, sy) == (-1, -1) and ang >= math.pi:
+            best = min(best, abs(math.hypot(x - cx, y - cy) - rc))
+        else:
+            for a in (lo, lo + math.pi / 2):
+                best = min(best, math.hypot(x - cx - rc * math.cos(a), y - cy - rc * math.sin(a)))
+    return best
+
+
+def _rr_inside(x, y, hx, hy, rc):
+    qx, qy = abs(x) - (hx - rc), abs(y) - (hy - rc)
+    if qx <= 0 or qy <= 0:
+        return abs(x) <= hx and abs(y) <= hy
+    return qx * qx + qy * qy <= rc * rc
+
+
+def reference_surface_distance(local, j, body):
+    """Distance from a local point to solid j's surface: min over side, bottom cap and top cap."""
+    x, y, z = local
+    length = float(body.lengths[j])
+    excess = max(-z, z - length, 0.0)
+    if j == 0:
+        hx, hy, rc = body.trunk
+        side_2d = _rr_outline_distance(x, y, hx, hy, rc)
+        region_2d = 0.0 if _rr_inside(x, y, hx, hy, rc) else side_2d
+    else:
+        radius = float(body.radii[j])
+        r = math.hypot(x, y)
+        side_2d = abs(r - radius)
+        region_2d = _dist_to_disc_region(r, radius)
+    side = math.hypot(side_2d, excess)
+    caps = min(math.hypot(region_2d, z), math.hypot(region_2d, z - length))
+    return min(side, caps)
+
+
+def test_surface_distance_matches_reference():
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(3)
+    poses = random_poses(gen, 3, body)
+    sk = body(poses)
+    # points around every segment: near the surface, inside, far, near rims and corners
+    mids = 0.5 * (sk.starts + sk.ends)
+    pts = mids[:, torch.randint(0, 14, (400,), generator=gen)] + 0.25 * torch.randn(3, 400, 3, generator=gen, dtype=torch.float64)
+    fast = surface_distance(body, sk, pts)
+    local = to_local(pts, sk)
+    for b in range(3):
+        for n in range(0, 400, 7):
+            for j in range(14):
+                ref = reference_surface_distance(local[b, n, j].tolist(), j, body)
+                assert abs(float(fast[b, n, j]) - ref) < 1e-9, (b, n, j)
+
+
+def test_sign_inside_outside():
+    body = SimpleDummy()
+    sk = body(body.standing_pose()[None])
+    mid = 0.5 * (sk.starts + sk.ends)
+    sdf = segment_sdf(body, sk, mid)
+    assert torch.all(sdf[0].diagonal() < 0)
+
+
+def test_axis_distance_reference():
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(4)
+    sk = body(random_poses(gen, 2, body))
+    pts = torch.randn(2, 50, 3, generator=gen, dtype=torch.float64) * 0.5 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    fast = axis_distance(sk, pts)
+    # brute force: densely sampled axis
+    t = torch.linspace(0, 1, 20001, dtype=torch.float64)
+    line = sk.starts[:, :, None] + t[None, None, :, None] * (sk.ends - sk.starts)[:, :, None]  # (B, J, S, 3)
+    brute = (pts[:, :, None, None] - line[:, None]).norm(dim=-1).amin(-1)
+    assert torch.allclose(fast, brute, atol=2e-5)
+
+
+@pytest.mark.parametrize("where", ["axis", "surface", "rim", "trunk-corner"])
+def test_gradients_finite_on_degenerate_points(where):
+    body = SimpleDummy()
+    poses = body.standing_pose()[None].clone().requires_grad_(True)
+    sk = body(poses.detach())
+    j = 4  # right upper arm
+    start, axis, frame = sk.starts[0, j], sk.frames[0, j, :, 2], sk.frames[0, j]
+    r, length = float(body.radii[j]), float(body.lengths[j])
+    if where == "axis":
+        p = start + 0.5 * length * axis
+    elif where == "surface":
+        p = start + 0.5 * length * axis + r * frame[:, 0]
+    elif where == "rim":
+        p = start + r * frame[:, 0]
+    else:
+        hx, hy, _ = body.trunk
+        p = sk.starts[0, 0] + hx * sk.frames[0, 0, :, 0] + hy * sk.frames[0, 0, :, 1]
+    pts = p.reshape(1, 1, 3).clone().requires_grad_(True)
+    d = surface_distance(body, body(poses), pts)
+    (d**2 + d).sum().backward()
+    assert torch.isfinite(poses.grad).all() and torch.isfinite(pts.grad).all()
+    a = axis_distance(body(poses), pts)
+    a.sum().backward()
+    assert torch.isfinite(poses.grad).all()

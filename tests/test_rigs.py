@@ -1,0 +1,60 @@
+import math
+
+import pytest
+import torch
+
+from torchcap.motions import MOTIONS, motion
+from torchcap.rigs import PRESETS, STUDIO_BOUNDS, preset, preset_rigs, sees_box
+from torchcap.errors import TorchcapError
+
+
+@pytest.mark.parametrize("name", [p for p in PRESETS if p != "ORT"])
+def test_fixed_presets_see_whole_area(name):
+    rig = preset(name)
+    assert sees_box(rig, STUDIO_BOUNDS).all()
+    assert rig.sizes.tolist() == [[512, 512]] * len(rig)
+
+
+@pytest.mark.parametrize("m", list(MOTIONS))
+def test_ort_follows_subject_and_sees_whole_area(m):
+    poses = motion(m)
+    rigs = preset_rigs("ORT+top", poses)
+    assert len(rigs) == len(poses)
+    for rig, pose in zip(rigs, poses):
+        assert sees_box(rig).all()
+        # the four ORT axes pass through the subject's root (at camera height)
+        target = pose[:3].clone()
+        target[2] = 1.0
+        for c in range(4):
+            to_target = target - rig.centres[c]
+            assert torch.allclose(rig.R[c, 2], to_target / to_target.norm(), atol=1e-12)
+
+
+def test_counts_heights_and_combinations():
+    assert len(preset("P1+top")) == 5 and len(preset("TRI")) == 3
+    for name in ("P1", "P2", "P3", "TRI"):
+        assert torch.allclose(preset(name).centres[:, 2], torch.full((len(preset(name)),), 1.0, dtype=torch.float64))
+    top = preset("top")
+    assert torch.allclose(top.centres, torch.tensor([[0.0, 0.0, 4.0]], dtype=torch.float64))
+    assert torch.allclose(top.R[0, 2], torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64))
+
+
+def _axis_angles(rig):
+    axes = rig.R[:, 2, :2]
+    angles = []
+    for i in range(len(rig)):
+        for j in range(i + 1, len(rig)):
+            c = float((axes[i] @ axes[j]) / (axes[i].norm() * axes[j].norm()))
+            angles.append(math.degrees(math.acos(max(-1.0, min(1.0, abs(c))))))
+    return angles  # angle between viewing lines, in [0, 90]
+
+
+def test_p3_has_two_close_axes_and_p1_p2_do_not():
+    assert min(_axis_angles(preset("P3"))) < 15
+    assert min(_axis_angles(preset("P1"))) > 40
+    assert min(_axis_angles(preset("P2"))) > 40
+
+
+def test_unknown_preset():
+    with pytest.raises(TorchcapError, match="unknown rig preset 'P9'"):
+        preset("P1+P9")

@@ -1,0 +1,81 @@
+"""Synthetic studios shared by the tests and the benchmarks: random rigs, masks and postures."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchcap.body import SimpleDummy
+from torchcap.cameras import DTYPE, Rig, look_at_rotation
+
+
+def random_rig(gen: torch.Generator, n_cameras: int, distortion: bool = False, inside: bool = False) -> Rig:
+    """Cameras around (or, with ``inside``, some within) a 2 m box at the origin, random sizes and intrinsics."""
+    names, Ks, Rs, ts, dists, sizes = [], [], [], [], [], []
+    for c in range(n_cameras):
+        w = int(torch.randint(24, 90, (1,), generator=gen))
+        h = int(torch.randint(24, 90, (1,), generator=gen))
+        radius = 0.3 if inside and c == 0 else 3.0 + 2.0 * float(torch.rand(1, generator=gen))
+        az = 2 * math.pi * float(torch.rand(1, generator=gen))
+        el = (float(torch.rand(1, generator=gen)) - 0.3) * 1.2
+        centre = torch.tensor([radius * math.cos(az) * math.cos(el), radius * math.sin(az) * math.cos(el),
+                               1.0 + radius * math.sin(el)], dtype=DTYPE)
+        target = torch.tensor([0.0, 0.0, 1.0], dtype=DTYPE) + 0.3 * torch.randn(3, generator=gen, dtype=DTYPE)
+        up = torch.tensor([0.0, 0.0, 1.0], dtype=DTYPE) + 0.2 * torch.randn(3, generator=gen, dtype=DTYPE)
+        R = look_at_rotation(centre, target, up)
+        f = (0.6 + 0.8 * float(torch.rand(1, generator=gen))) * max(w, h)
+        skew = 0.0 if c % 2 else 0.5 * float(torch.randn(1, generator=gen))
+        K = torch.tensor([[f, skew, (w - 1) / 2 + float(torch.randn(1, generator=gen))],
+                          [0.0, f * (0.9 + 0.2 * float(torch.rand(1, generator=gen))), (h - 1) / 2],
+                          [0.0, 0.0, 1.0]], dtype=DTYPE)
+        d = torch.zeros(5, dtype=DTYPE)
+        if distortion:
+            d = torch.tensor([0.1, 0.02, 0.002, 0.002, 0.005], dtype=DTYPE) * torch.randn(5, generator=gen, dtype=DTYPE)
+        names.append(f"cam{c}")
+        Ks.append(K)
+        Rs.append(R)
+        ts.append(-(R @ centre))
+        dists.append(d)
+        sizes.append([w, h])
+    return Rig(names, torch.stack(Ks), torch.stack(Rs), torch.stack(ts), torch.stack(dists),
+               torch.tensor(sizes, dtype=torch.long))
+
+
+def random_masks(gen: torch.Generator, rig: Rig, kind: str = "blobs") -> torch.Tensor:
+    """``(C, H, W)`` masks padded to the largest camera: random discs and rectangles, or noise."""
+    w_max, h_max = int(rig.sizes[:, 0].max()), int(rig.sizes[:, 1].max())
+    out = torch.zeros(len(rig), h_max, w_max, dtype=torch.bool)
+    for c in range(len(rig)):
+        w, h = (int(s) for s in rig.sizes[c])
+        v, u = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        m = torch.zeros(h, w, dtype=torch.bool)
+        if kind == "noise":
+            m = torch.rand(h, w, generator=gen) < 0.6
+        elif kind == "full":
+            m[:] = True
+        elif kind == "empty":
+            pass
+        else:
+            for _ in range(int(torch.randint(1, 4, (1,), generator=gen))):
+                cu, cv = float(torch.rand(1, generator=gen)) * w, float(torch.rand(1, generator=gen)) * h
+                r = (0.1 + 0.35 * float(torch.rand(1, generator=gen))) * min(w, h)
+                if float(torch.rand(1, generator=gen)) < 0.5:
+                    m |= (u - cu) ** 2 + (v - cv) ** 2 <= r * r
+                else:
+                    m |= ((u - cu).abs() <= r) & ((v - cv).abs() <= 0.6 * r)
+        out[c, :h, :w] = m
+    return out
+
+
+def random_poses(gen: torch.Generator, n: int, body: SimpleDummy | None = None, spread: float = 1.0) -> torch.Tensor:
+    """``(n, 32)`` random postures within the joint limits, standing near the origin."""
+    body = body or SimpleDummy()
+    lo, hi = body.lower_limits.clone(), body.upper_limits.clone()
+    lo[3], hi[3] = -math.pi, math.pi
+    u = torch.rand(n, 32, generator=gen, dtype=DTYPE)
+    mid = 0.5 * (lo + hi)
+    poses = mid + spread * (u - 0.5) * (hi - lo)
+    poses[:, 0:2] = 0.3 * (torch.rand(n, 2, generator=gen, dtype=DTYPE) - 0.5)
+    poses[:, 2] = 1.0
+    return body.clamp(poses)
