@@ -177,6 +177,78 @@ def _add_carve(sub) -> None:
     p.set_defaults(func=cmd_carve)
 
 
+# --- bench --------------------------------------------------------------------------------
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from torchcap import bench
+
+    names = list(bench.BENCHES) if args.which == "all" else [args.which]
+    sections = {}
+    for name in names:
+        kwargs = {"repeats": args.repeats} if args.repeats else {}
+        if name == "carve" and args.no_reference:
+            kwargs["reference"] = False
+        table = bench.BENCHES[name](**kwargs)
+        title = f"{name} ({bench._machine()})"
+        sections[title] = table
+        print(f"## {title}\n\n{table}\n", flush=True)
+    if args.out:
+        bench.write_report(sections, Path(args.out))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _add_bench(sub) -> None:
+    from torchcap import bench
+
+    p = sub.add_parser("bench", help="benchmarks: render and carve times (medians), written to a markdown report")
+    p.add_argument("which", choices=["all"] + list(bench.BENCHES))
+    p.add_argument("--out", help="update this markdown report (e.g. reports/bench.md)")
+    p.add_argument("--repeats", type=_positive_size, help="timed repetitions per figure")
+    p.add_argument("--no-reference", action="store_true", help="skip the slow dense reference carve")
+    p.set_defaults(func=cmd_bench)
+
+
+# --- demo ---------------------------------------------------------------------------------
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Walk, P1+top: render, carve at 50 mm, print volume ratios (grows with the fitting and sweep stages)."""
+    from torchcap.body import SimpleDummy
+    from torchcap.cameras import RigBatch
+    from torchcap.carve import carve
+    from torchcap.grid import VoxelGrid
+    from torchcap.motions import motion
+    from torchcap.rigs import preset_rigs
+    from torchcap.silhouettes import render
+    from torchcap.volume import union_volume
+
+    out = Path(args.out)
+    start = time.perf_counter()
+    code = cmd_render(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512], frames=None))
+    body = SimpleDummy()
+    poses = motion("walk", body)
+    rigs = preset_rigs("P1+top", poses)
+    sil = render(body, poses, rigs[0])
+    true = union_volume(body, poses)
+    for mm in (50, 35, 20):
+        t0 = time.perf_counter()
+        hulls = carve(sil, RigBatch.stack(rigs), [VoxelGrid.from_bounds(voxel_size=mm / 1000)])
+        ms = 1000 * (time.perf_counter() - t0) / len(hulls)
+        ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / true
+        print(f"carve {mm} mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f}), "
+              f"{ms:.1f} ms per frame")
+    print(f"demo done in {time.perf_counter() - start:.1f} s; files in {out}")
+    return code
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the main job on the paper's set-up (walk, P1+top)")
+    p.add_argument("--out", default="torchcap-demo")
+    p.set_defaults(func=cmd_demo)
+
+
 # --- parser -----------------------------------------------------------------------------------
 
 
@@ -202,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_mesh)
 
     _add_carve(sub)
+    _add_bench(sub)
+    _add_demo(sub)
     return parser
 
 

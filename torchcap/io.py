@@ -52,7 +52,7 @@ def read_mask(path: Path) -> tuple[np.ndarray, str]:
                 array = np.asarray(img.convert("L")) > 127
     except (OSError, ValueError) as err:
         raise TorchcapError(f"cannot read mask {path}: {err}") from None
-    return array, _MODE_NAMES.get(mode, mode)
+    return np.array(array, dtype=bool), _MODE_NAMES.get(mode, mode)
 
 
 def write_mask(mask: torch.Tensor, path: Path) -> None:

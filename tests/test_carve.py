@@ -1,0 +1,189 @@
+"""The fast carver equals the dense reference voxel for voxel; the volume formula on hand-checked cases."""
+
+import itertools
+
+import pytest
+import torch
+
+from torchcap import SimpleDummy
+from torchcap.cameras import DTYPE, RigBatch, make_rig
+from torchcap.carve import Hull, carve, carve_reference, distort_bounds
+from torchcap.grid import VoxelGrid
+from torchcap.rigs import preset
+from torchcap.silhouettes import render
+from torchcap.testing import random_masks, random_rig
+
+KINDS = ["blobs", "noise", "full", "empty"]
+
+
+def assert_same(fast: Hull, ref: Hull):
+    assert fast.inner_voxels == ref.inner_voxels
+    assert torch.equal(fast.boundary_index, ref.boundary_index)
+    assert torch.equal(fast.boundary_codes, ref.boundary_codes)
+    assert torch.equal(fast.inner_mask(), ref.inner_mask())
+    assert fast.volume_m3 == pytest.approx(ref.volume_m3, rel=1e-12, abs=1e-15)
+
+
+def _random_grid(gen, voxel):
+    lo = (torch.rand(3, generator=gen, dtype=DTYPE) - 0.5) * 0.6 + torch.tensor([-0.9, -0.9, 0.2], dtype=DTYPE)
+    ext = 0.8 + torch.rand(3, generator=gen, dtype=DTYPE) * 1.2
+    return VoxelGrid.from_bounds(tuple(lo.tolist()) + tuple((lo + ext).tolist()), voxel)
+
+
+CASES = list(itertools.product(range(6), [1, 2, 4, 5], KINDS[:2], [False, True]))
+
+
+@pytest.mark.parametrize("seed,n_cameras,kind,distortion", CASES)
+def test_fast_equals_reference_random(seed, n_cameras, kind, distortion):
+    gen = torch.Generator().manual_seed(1000 * seed + 10 * n_cameras + distortion)
+    rig = random_rig(gen, n_cameras, distortion=distortion, inside=seed % 3 == 0)
+    masks = random_masks(gen, rig, kind)
+    grid = _random_grid(gen, 0.06 + 0.1 * float(torch.rand(1, generator=gen)))
+    fast = carve(masks[None], rig.batch(), [grid])[0]
+    assert_same(fast, carve_reference(masks, rig, grid))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_fast_equals_reference_uniform_masks(kind):
+    gen = torch.Generator().manual_seed(7)
+    rig = random_rig(gen, 3)
+    masks = random_masks(gen, rig, kind)
+    grid = _random_grid(gen, 0.09)
+    assert_same(carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid))
+
+
+def test_batch_of_views_and_grids_with_different_camera_counts():
+    gen = torch.Generator().manual_seed(11)
+    rigs = [random_rig(gen, c, distortion=c == 3) for c in (2, 5, 3)]
+    masks = [random_masks(gen, r) for r in rigs]
+    h = max(m.shape[1] for m in masks)
+    w = max(m.shape[2] for m in masks)
+    c = max(m.shape[0] for m in masks)
+    stacked = torch.zeros(3, c, h, w, dtype=torch.bool)
+    for i, m in enumerate(masks):
+        stacked[i, :m.shape[0], :m.shape[1], :m.shape[2]] = m
+    grids = [_random_grid(gen, 0.07), _random_grid(gen, 0.13), _random_grid(gen, 0.045)]
+    hulls = carve(stacked, RigBatch.stack(rigs), grids)
+    assert len(hulls) == 9
+    for (v, g), hull in zip(itertools.product(range(3), range(3)), hulls):
+        assert_same(hull, carve_reference(masks[v], rigs[v], grids[g]))
+
+
+@pytest.mark.parametrize("voxel", [0.05, 0.035])
+def test_dummy_in_studio_equals_reference(voxel):
+    body = SimpleDummy()
+    rig = preset("P1+top")
+    pose = body.standing_pose()[None]
+    sil = render(body, pose, rig)
+    grid = VoxelGrid.from_bounds(voxel_size=voxel)
+    fast = carve(sil, rig.batch(), [grid])[0]
+    assert_same(fast, carve_reference(sil[0], rig, grid))
+    assert fast.boundary_voxels > 100 and fast.inner_voxels > 10
+
+
+def _top_camera(mask_columns):
+    # camera 10 m above (0.1, 0.05), looking down, image x along world x, f = 500 px
+    rig = make_rig(["top"], [[0.1, 0.05, 10.0]], [[0.1, 0.05, 0.0]], [[0.0, 1.0, 0.0]], [500.0], (21, 21))
+    rig.K[0, 1, 2] = 10.2  # keep vertex projections away from pixel edges
+    masks = torch.zeros(1, 21, 21, dtype=torch.bool)
+    masks[0, 8:14, mask_columns] = True
+    return rig, masks
+
+
+def test_volume_formula_hand_checked_half_voxel():
+    # grid of 2 x 1 x 1 voxels of 0.1 m; vertices at x = 0, 0.1, 0.2 project to columns 5, 10, 15
+    grid = VoxelGrid.from_bounds((0.0, 0.0, 0.0, 0.2, 0.1, 0.1), 0.1)
+    assert grid.shape == (2, 1, 1)
+    rig, masks = _top_camera(slice(5, 6))  # only the x = 0 vertices are internal
+    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid)):
+        assert hull.inner_voxels == 0 and hull.boundary_voxels == 1
+        assert hull.boundary_index.tolist() == [[0, 0, 0]]
+        assert hull.boundary_codes.tolist() == [0b01010101]  # the dx = 0 vertices
+        assert hull.volume_m3 == pytest.approx(0.1**3 * 4 / 8, rel=1e-12)
+
+
+def test_volume_formula_hand_checked_one_and_a_half_voxels():
+    grid = VoxelGrid.from_bounds((0.0, 0.0, 0.0, 0.2, 0.1, 0.1), 0.1)
+    rig, masks = _top_camera(slice(5, 11))  # vertices at x = 0 and 0.1 internal
+    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid)):
+        assert hull.inner_voxels == 1 and hull.boundary_voxels == 1
+        assert hull.boundary_index.tolist() == [[1, 0, 0]]
+        assert hull.volume_m3 == pytest.approx(0.1**3 * (1 + 4 / 8), rel=1e-12)
+
+
+def test_points_behind_a_camera_are_external():
+    # a full mask and a camera inside the grid looking +x: everything behind it must be carved
+    rig = make_rig(["c"], [[0.0, 0.0, 1.0]], [[1.0, 0.0, 1.0]], [[0.0, 0.0, 1.0]], [5.0], (64, 64))
+    masks = torch.ones(1, 64, 64, dtype=torch.bool)
+    grid = VoxelGrid.from_bounds((-1.0, -1.0, 0.0, 1.0, 1.0, 2.0), 0.1)
+    hull = carve(masks[None], rig.batch(), [grid])[0]
+    assert_same(hull, carve_reference(masks, rig, grid))
+    assert (hull.boundary_centres[:, 0] > -0.1).all()  # nothing survives behind the camera (x < 0)
+
+
+def test_empty_silhouettes_give_an_empty_hull(tmp_path):
+    rig = preset("P1")
+    masks = torch.zeros(1, 4, 512, 512, dtype=torch.bool)
+    hull = carve(masks, rig.batch(), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    assert hull.inner_voxels == 0 and hull.boundary_voxels == 0 and hull.volume_m3 == 0
+    assert hull.connected().volume_m3 == 0
+    assert len(hull.component_volumes()) == 0
+
+
+def test_distortion_bounds_are_conservative():
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(200):
+        x0, y0 = (torch.rand(2, generator=gen, dtype=DTYPE) - 0.5) * 1.2
+        x1, y1 = x0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4, y0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4
+        dist = torch.randn(5, generator=gen, dtype=DTYPE) * torch.tensor([0.2, 0.05, 0.01, 0.01, 0.02], dtype=DTYPE)
+        from torchcap.cameras import distort
+
+        gx, gy = torch.meshgrid(torch.linspace(float(x0), float(x1), 30, dtype=DTYPE),
+                                torch.linspace(float(y0), float(y1), 30, dtype=DTYPE), indexing="ij")
+        d = distort(torch.stack([gx, gy], -1).reshape(1, -1, 2), dist[None])[0]
+        a0, a1, b0, b1 = distort_bounds(x0, x1, y0, y1, dist)
+        assert (d[:, 0] >= a0 - 1e-12).all() and (d[:, 0] <= a1 + 1e-12).all()
+        assert (d[:, 1] >= b0 - 1e-12).all() and (d[:, 1] <= b1 + 1e-12).all()
+
+
+def _two_blobs():
+    rig = preset("P1+top")
+    body = SimpleDummy()
+    a = body.standing_pose((-1.0, -1.0))
+    b = body.standing_pose((1.0, 1.2))
+    sil = render(body, torch.stack([a, b]), rig)
+    return rig, (sil[0] | sil[1])[None]
+
+
+def test_components_and_connected_hull(tmp_path):
+    rig, masks = _two_blobs()
+    hull = carve(masks, rig.batch(), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    vols = hull.component_volumes()
+    assert len(vols) >= 2
+    assert float(vols.sum()) == pytest.approx(hull.volume_m3, rel=1e-9)
+    big = hull.connected()
+    assert big.volume_m3 == pytest.approx(float(vols.max()), rel=1e-9)
+    near_b = hull.connected(seed=(1.0, 1.2, 1.0))
+    near_a = hull.connected(seed=(-1.0, -1.0, 1.0))
+    assert near_a.boundary_centres[:, 0].mean() < 0 < near_b.boundary_centres[:, 0].mean()
+    assert near_a.volume_m3 + near_b.volume_m3 <= hull.volume_m3 + 1e-12
+    # boundary components follow shared boundary faces: every voxel of one is face-reachable
+    labels = hull.component_labels()
+    assert labels.shape == (hull.boundary_voxels,)
+
+
+def test_ply_export_opens_in_trimesh(tmp_path):
+    import trimesh
+
+    rig = preset("P1+top")
+    body = SimpleDummy()
+    sil = render(body, body.standing_pose()[None], rig)
+    hull = carve(sil, rig.batch(), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    path = tmp_path / "hull.ply"
+    hull.to_ply(path)
+    mesh = trimesh.load(path)
+    assert len(mesh.faces) > 100
+    lo, hi = mesh.bounds
+    centres = hull.boundary_centres.numpy()
+    assert (lo <= centres.min(0)).all() and (hi >= centres.max(0)).all()
+    assert mesh.volume > hull.volume_m3 * 0.8  # outward-facing quads enclose the hull
