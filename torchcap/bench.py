@@ -80,6 +80,42 @@ def bench_carve(repeats: int = 5, voxels_mm=(50, 35, 20, 10), batch: int = 16, r
     return "\n".join(rows)
 
 
+def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improved")) -> str:
+    """Fit time per (rig, frame), walk, 35 mm, a batch of 6 five-camera rigs tracked over the 42 frames."""
+    from torchcap.fit import FitConfig, capture, make_targets
+    from torchcap.metrics import posture_error
+    from torchcap.rigs import preset_rigs
+
+    body = SimpleDummy()
+    poses = motion("walk", body)
+    names = ["P1+top", "P2+top", "P3+top", "ORT+top", "P1+top", "P2+top"]
+    unique = sorted(set(names))
+    rigs = {n: preset_rigs(n, poses) for n in unique}
+    sils = {n: render(body, poses, rigs[n]) for n in unique}
+    grid = VoxelGrid.from_bounds(voxel_size=voxel_mm / 1000)
+    hulls = {n: carve(sils[n], RigBatch.stack(rigs[n]), [grid]) for n in unique}
+    rows = ["| objective | ms per (rig, frame), fit only (median over frames) | ms per (rig, frame), whole sequence "
+            "| iterations per frame (mean) | P1+top mean error (mm) |", "| --- | --- | --- | --- | --- |"]
+    for objective in objectives:
+        def frames():
+            for f in range(len(poses)):
+                hs = [hulls[n][f] for n in names]
+                if objective == "improved":
+                    masks = torch.stack([sils[n][f] for n in unique])
+                    yield make_targets(hs, masks, RigBatch.stack([rigs[n][f] for n in unique]),
+                                       [unique.index(n) for n in names])
+                else:
+                    yield make_targets(hs)
+
+        start = time.perf_counter()
+        result = capture(body, frames(), 0.0, FitConfig(objective=objective))
+        total = 1000 * (time.perf_counter() - start) / len(poses) / len(names)
+        median = statistics.median(result.fit_ms) / len(names)
+        err = float(posture_error(body, poses, result.poses[:, 0]).mean())
+        rows.append(f"| {objective} | {median:.0f} | {total:.0f} | {result.iterations.double().mean():.0f} | {err:.1f} |")
+    return "\n".join(rows)
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark."""
     existing: dict[str, str] = {}
@@ -103,4 +139,4 @@ def write_report(sections: dict[str, str], path: Path) -> None:
     path.write_text("\n".join(text))
 
 
-BENCHES = {"render": bench_render, "carve": bench_carve}
+BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit}

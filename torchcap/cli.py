@@ -177,6 +177,76 @@ def _add_carve(sub) -> None:
     p.set_defaults(func=cmd_carve)
 
 
+# --- capture ------------------------------------------------------------------------------
+
+
+def cmd_capture(args: argparse.Namespace) -> int:
+    import math
+
+    from torchcap.body import SimpleDummy, parameter_names
+    from torchcap.cameras import RigBatch
+    from torchcap.carve import carve
+    from torchcap.fit import FitConfig, capture, make_targets
+    from torchcap.grid import VoxelGrid
+    from torchcap.io import first_rig, mask_frames, read_masks, read_rigs, select_frames
+
+    config = FitConfig(objective=args.objective)
+    config.validate()
+    bounds = _bounds(args.bounds)
+    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
+    rig0 = first_rig(args.calib)
+    masks_dir = Path(args.masks)
+    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
+    rigs = read_rigs(args.calib, frames)
+    _warn_blind_cameras(rigs[0], bounds)
+    body = SimpleDummy()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def targets():
+        for frame, rig in zip(frames, rigs):
+            masks, _ = read_masks(masks_dir, rig0, [frame])
+            batch = RigBatch.stack([rig])
+            hull = carve(masks, batch, [grid])[0]
+            if hull.boundary_voxels == 0:
+                raise TorchcapError(f"frame {frame}: the carved hull is empty; nothing to fit (check masks and --bounds)")
+            if args.objective == "improved":
+                yield make_targets([hull], masks, batch, [0])
+            else:
+                yield make_targets([hull])
+
+    with out.open("w") as handle:  # rows are written as frames finish: an error later loses nothing
+        handle.write(",".join(["frame"] + parameter_names()) + "\n")
+
+        def write(t, poses):
+            handle.write(",".join([str(frames[t])] + [f"{v:.9g}" for v in poses[0].tolist()]) + "\n")
+            handle.flush()
+            if not args.quiet:
+                print(f"frame {frames[t]}: fitted", flush=True)
+
+        result = capture(body, targets(), math.radians(args.heading), config, progress=write)
+    its = result.iterations.double().mean()
+    print(f"captured {len(frames)} frames with objective {args.objective} at {args.voxel:g} mm: "
+          f"{sum(result.fit_ms) / len(frames):.0f} ms and {its:.0f} iterations per frame; wrote {out}")
+    return 0
+
+
+def _add_capture(sub) -> None:
+    from torchcap.fit import OBJECTIVES
+
+    p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
+    p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
+    p.add_argument("--masks", required=True, help="folder with one sub-folder of PNG masks per camera")
+    p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
+    p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
+    p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
+    p.add_argument("--objective", choices=OBJECTIVES, default="paper")
+    p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"))
+    p.add_argument("--frames", help="frame range a:b[:step]")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_capture)
+
+
 # --- bench --------------------------------------------------------------------------------
 
 
@@ -274,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_mesh)
 
     _add_carve(sub)
+    _add_capture(sub)
     _add_bench(sub)
     _add_demo(sub)
     return parser

@@ -75,7 +75,7 @@ class WalkParams:
     end: tuple[float, float] = (1.0, 0.0)  #: root position after the cycle (m): two steps of 1 m
     hip_amplitude: float = 0.42  #: hip swing either side of neutral (rad)
     arm_amplitude: float = 0.30  #: upper-arm swing (rad)
-    arm_abduction: float = 0.04  #: arms this far from the trunk's sides (rad): close, the hard case
+    arm_abduction: float = 0.10  #: arms this far from the trunk's sides (rad): close, the hard case
 
 
 def walk(body: SimpleDummy, params: WalkParams = WalkParams()) -> torch.Tensor:

@@ -1,0 +1,139 @@
+"""Batched fitting: independence of rows, per-row stopping, limits, finite gradients, and the no-truth guard."""
+
+import inspect
+import shutil
+
+import pytest
+import torch
+
+from torchcap import SimpleDummy
+from torchcap.cameras import RigBatch
+from torchcap.carve import carve
+from torchcap.cli import main
+from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, initial_posture, make_targets)
+from torchcap.distances import segment_sdf
+from torchcap.grid import VoxelGrid
+from torchcap.io import read_poses
+from torchcap.metrics import posture_error
+from torchcap.motions import motion
+from torchcap.rigs import preset
+from torchcap.silhouettes import render
+
+
+@pytest.fixture(scope="module")
+def walk():
+    body = SimpleDummy()
+    poses = motion("walk", body)[:3]
+    rig = preset("P1+top")
+    sil = render(body, poses, rig)
+    grids = [VoxelGrid.from_bounds(voxel_size=0.05), VoxelGrid.from_bounds(voxel_size=0.035)]
+    hulls = carve(sil, RigBatch.stack([rig] * 3), grids)  # frame-major: (f0, 50), (f0, 35), (f1, 50), ...
+    return body, poses, rig, sil, hulls
+
+
+def test_assigned_sdf_equals_gather(walk):
+    body, poses, *_ , hulls = walk
+    pts = hulls[0].boundary_centres[None].float()
+    sk = body(poses[:1].float())
+    full = segment_sdf(body, sk, pts)
+    j = torch.randint(0, 14, pts.shape[:2])
+    assert torch.allclose(assigned_sdf(body, sk, pts, j), full.gather(-1, j[..., None])[..., 0], atol=1e-6)
+
+
+def test_rows_fit_together_as_alone(walk):
+    body, poses, rig, sil, hulls = walk
+    targets = make_targets([hulls[0], hulls[1]])  # different hull sizes: padding
+    start = poses[:1].repeat(2, 1).clone()
+    start[:, 0] += 0.03
+    start[:, 10] += 0.1
+    config = FitConfig(max_iterations=40)
+    both = fit(body, start, targets, config)
+    for b in range(2):
+        alone = fit(body, start[b:b + 1], make_targets([hulls[b]]), config)
+        assert torch.allclose(alone.poses[0], both.poses[b], atol=2e-4)
+        assert alone.iterations[0] == both.iterations[b]
+
+
+def test_converged_rows_stop_while_others_continue(walk):
+    body, poses, rig, sil, hulls = walk
+    config = FitConfig(max_iterations=150)
+    near = fit(body, poses[:1], make_targets([hulls[0]]), config).poses  # already fitted
+    far = poses[:1].clone()
+    far[0, 0] += 0.06
+    far[0, param := 6 + 2 * 9] -= 0.3  # left thigh swung
+    result = fit(body, torch.cat([near, far]), make_targets([hulls[0], hulls[0]]), config)
+    assert result.iterations[0] < result.iterations[1]
+    assert torch.allclose(result.poses[0], near[0], atol=0.02)
+    assert body.within_limits(result.poses).all()
+    err = posture_error(body, poses[:1].repeat(2, 1), result.poses)
+    assert float(err[1]) < float(posture_error(body, poses[:1], far)[0])
+
+
+@pytest.mark.parametrize("objective", ["paper", "axis", "improved"])
+def test_objective_gradients_finite_at_zero_pose_and_on_surfaces(walk, objective):
+    body, poses, rig, sil, hulls = walk
+    # centres placed exactly on a segment's axis and surface, plus the hull
+    sk = body(torch.zeros(1, 32, dtype=torch.float64))
+    on_axis = 0.5 * (sk.starts + sk.ends)[0]
+    on_surface = on_axis + body.radii[:, None] * sk.frames[0, :, :, 0]
+    pts = torch.cat([on_axis, on_surface, hulls[0].boundary_centres[:50]])
+    targets = FitTargets(pts[None], torch.ones(1, len(pts), dtype=torch.bool), torch.tensor([0.05], dtype=torch.float64))
+    if objective == "improved":
+        full = make_targets([hulls[0]], sil[:1], rig.batch(), [0])
+        targets.distance_maps, targets.view, targets.rigs = full.distance_maps, full.view, full.rigs
+    obj = Objective(body, targets, FitConfig(objective=objective))
+    for start in (torch.zeros(1, 32), poses[:1].float()):
+        p = start.clone().float().requires_grad_(True)
+        obj(p).sum().backward()
+        assert torch.isfinite(p.grad).all()
+
+
+def test_capture_starts_from_standing_then_previous_result(walk):
+    body, poses, rig, sil, hulls = walk
+    frames = [make_targets([hulls[2 * f]]) for f in range(3)]
+    result = capture(body, iter(frames), heading=0.0, config=FitConfig(max_iterations=30, max_iterations_first=100))
+    expected0 = initial_posture(body, frames[0], 0.0)
+    assert torch.equal(result.starts[0], expected0)
+    assert torch.equal(result.starts[1], result.poses[0]) and torch.equal(result.starts[2], result.poses[1])
+    # the standing start differs from the truth: the fit did not start from it
+    assert float(posture_error(body, poses[:1], expected0)[0]) > 50
+    assert float(posture_error(body, poses[2:3], result.poses[2])[0]) < 40
+
+
+def test_no_fit_reads_the_true_posture(tmp_path, capsys):
+    """Guard: the fitting API takes no true posture, and the capture command ignores poses.csv."""
+    for fn in (fit, capture, initial_posture, make_targets):
+        params = set(inspect.signature(fn).parameters)
+        assert not params & {"true_poses", "truth", "poses_true", "gt"}
+    layout = tmp_path / "walk"
+    assert main(["render", "--motion", "walk", "--rig", "P1+top", "--out", str(layout), "--frames", "0:2"]) == 0
+    argv = ["capture", "--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks"), "--voxel", "50",
+            "--heading", "0", "--quiet"]
+    assert main(argv + ["--out", str(tmp_path / "a.csv")]) == 0
+    (layout / "poses.csv").write_text("garbage\n")  # a fit reading the truth would now fail or change
+    assert main(argv + ["--out", str(tmp_path / "b.csv")]) == 0
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+    frames, fitted = read_poses(tmp_path / "a.csv")
+    assert frames == [0, 1] and fitted.shape == (2, 32)
+    truth = motion("walk")[:2]
+    assert float(posture_error(SimpleDummy(), truth, fitted).mean()) < 40
+
+
+def test_capture_command_improved_objective_and_bad_input(tmp_path, capsys):
+    layout = tmp_path / "walk"
+    assert main(["render", "--motion", "walk", "--rig", "P1+top", "--out", str(layout), "--frames", "0:1"]) == 0
+    base = ["capture", "--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks"), "--heading", "0",
+            "--out", str(tmp_path / "p.csv")]
+    assert main(base + ["--voxel", "50", "--objective", "improved", "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(base + ["--voxel", "50", "--bounds", "30", "30", "0", "31", "31", "1"]) == 2
+    assert "empty" in capsys.readouterr().err
+
+
+def test_config_validation():
+    from torchcap.errors import TorchcapError
+
+    with pytest.raises(TorchcapError, match="objective"):
+        FitConfig(objective="magic").validate()
+    with pytest.raises(TorchcapError, match="weights"):
+        FitConfig(weights=(1.0,) * 3).validate()

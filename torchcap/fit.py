@@ -1,0 +1,417 @@
+"""Posture fitting: batched Adam fits of the dummy to carved hulls, and motion capture over a sequence.
+
+Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
+
+* ``"paper"`` (section 3.4): each centre is assigned to the segment whose
+  *surface* is closest, reassigned at every step, and
+  ``D = sum_j w_j sum_{C_i in S_j} d_j(C_i)^2``.
+* ``"axis"``: the simpler variant the paper compared against: distances to the
+  segment *axes* (the segments' radii subtracted, so a perfect fit still scores
+  near zero) decide both the assignment and the distance.
+* ``"improved"``: what the visual hull guarantees. The true body lies inside
+  every silhouette cone, so points sampled on the fitted dummy's surface pay
+  their squared distance (in metres at their depth) to the silhouette in every
+  camera; and since bulges and phantoms only ever add volume *outside* the
+  body, the hull term is the paper's with a Huber kernel of one voxel for
+  centres outside the dummy, so far-away excess volume cannot drag it.
+
+Adam minimises the per-row mean of the objective (the optimiser's step does not
+depend on the hull size); the reported ``D`` is the paper's sum. A row stops
+when the relative decrease of its objective stays below ``rel_tol`` for
+``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep
+their posture while the others go on. After every step the posture is
+projected onto the joint limits.
+
+Motion capture (section 3.5): frame 0 starts from the standing posture placed
+at the hull's centroid with the subject's initial heading; every later frame
+starts from the previous frame's result. Nothing here ever sees a true posture.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from torchcap.body import SimpleDummy, Skeleton
+from torchcap.cameras import RigBatch, project
+from torchcap.distances import axis_distance, cylinder_sdf, safe_norm, segment_sdf, trunk_sdf
+from torchcap.errors import TorchcapError
+from torchcap.mesh import solid_meshes
+
+OBJECTIVES = ("paper", "axis", "improved")
+
+#: Segment weights w_j found by the sweep recorded in reports/weights.md (walk, P1+top, 35 mm).
+DEFAULT_WEIGHTS = (1.0,) * 14
+
+
+@dataclass
+class FitConfig:
+    """Options of a fit; every field has a default that reproduces the reported figures."""
+
+    objective: str = "paper"
+    """``"paper"``, ``"axis"`` or ``"improved"`` (module docstring)."""
+    weights: tuple[float, ...] = DEFAULT_WEIGHTS
+    """Segment weights ``w_j`` in segment order."""
+    lr: float = 0.01
+    """Adam step size while tracking (radians / metres per step, roughly)."""
+    lr_first: float = 0.05
+    """Adam step size of the coarse first stage of frame 0, which starts from the standing posture."""
+    max_iterations: int = 150
+    """Iteration cap per tracked frame."""
+    max_iterations_first: int = 400
+    """Iteration cap of the coarse first stage of frame 0."""
+    rel_tol: float = 1e-3
+    """A row stops when its objective has not decreased by this fraction of its best value ..."""
+    patience: int = 10
+    """... for this many consecutive steps."""
+    containment_weight: float = 10.0
+    """Weight of the silhouette-containment term of the improved objective."""
+    samples_per_segment: int = 48
+    """Surface points per segment for the containment term."""
+    dtype: torch.dtype = torch.float32
+    """Working precision of the fit."""
+
+    def validate(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise TorchcapError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if len(self.weights) != 14 or any(not (w > 0) for w in self.weights):
+            raise TorchcapError("weights must be 14 positive numbers, one per segment")
+        for name in ("lr", "lr_first", "rel_tol"):
+            if not getattr(self, name) > 0:
+                raise TorchcapError(f"{name} must be positive")
+        for name in ("max_iterations", "max_iterations_first", "patience"):
+            if int(getattr(self, name)) < 1:
+                raise TorchcapError(f"{name} must be at least 1")
+
+
+@dataclass
+class FitTargets:
+    """What ``B`` fit rows are fitted to.
+
+    Attributes:
+        points: ``(B, N, 3)`` boundary-voxel centres, padded.
+        valid: ``(B, N)`` booleans marking the real centres.
+        voxel_size: ``(B,)`` metres.
+        distance_maps: for the improved objective, ``(V, C, H, W)`` distance (pixels) from each
+            pixel to the nearest set silhouette pixel, 0 on the silhouette.
+        view: ``(B,)`` long, the view (rig-frame) of each row into ``distance_maps``/``rigs``.
+        rigs: the ``V`` views' cameras.
+    """
+
+    points: torch.Tensor
+    valid: torch.Tensor
+    voxel_size: torch.Tensor
+    distance_maps: torch.Tensor | None = None
+    view: torch.Tensor | None = None
+    rigs: RigBatch | None = None
+
+    @property
+    def counts(self) -> torch.Tensor:
+        return self.valid.sum(-1)
+
+
+def silhouette_distance_maps(masks: torch.Tensor) -> torch.Tensor:
+    """``(*, H, W)`` booleans to float32 distance (pixels) to the nearest set pixel (0 where set, 0 if none is set)."""
+    from scipy.ndimage import distance_transform_edt
+
+    flat = masks.reshape(-1, *masks.shape[-2:]).numpy()
+    out = np.zeros(flat.shape, dtype=np.float32)
+    for i, m in enumerate(flat):
+        if m.any():
+            out[i] = distance_transform_edt(~m)
+    return torch.from_numpy(out).reshape(masks.shape)
+
+
+def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch | None = None,
+                 view: list[int] | None = None) -> FitTargets:
+    """Pad the boundary centres of ``B`` hulls into :class:`FitTargets`.
+
+    ``masks`` ``(V, C, H, W)``, ``rigs`` and ``view`` (one entry per hull) are needed by the
+    improved objective only.
+    """
+    n = max(1, max(h.boundary_voxels for h in hulls))
+    points = torch.zeros(len(hulls), n, 3, dtype=torch.float64)
+    valid = torch.zeros(len(hulls), n, dtype=torch.bool)
+    for b, hull in enumerate(hulls):
+        k = hull.boundary_voxels
+        points[b, :k] = hull.boundary_centres
+        valid[b, :k] = True
+    size = torch.tensor([h.grid.voxel_size for h in hulls], dtype=torch.float64)
+    if masks is None:
+        return FitTargets(points, valid, size)
+    maps = silhouette_distance_maps(masks)
+    return FitTargets(points, valid, size, maps, torch.tensor(view, dtype=torch.long), rigs)
+
+
+def surface_samples(body: SimpleDummy, per_segment: int) -> torch.Tensor:
+    """``(J, M, 3)`` points evenly on each solid's surface, in its local frame (deterministic)."""
+    import trimesh
+
+    out = []
+    for j, mesh in enumerate(solid_meshes(body, sections=32)):
+        pts, _ = trimesh.sample.sample_surface_even(mesh, per_segment * 4, seed=j)
+        idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
+        out.append(torch.tensor(pts[idx], dtype=torch.float64))
+    return torch.stack(out)
+
+
+@dataclass
+class FitResult:
+    """Outcome of one batched fit."""
+
+    poses: torch.Tensor  # (B, 32) float64
+    objective_D: torch.Tensor  # (B,) the paper's D (sum over centres) at the result
+    iterations: torch.Tensor  # (B,) steps taken by each row
+    loss: torch.Tensor  # (B,) the minimised per-row objective at the result
+
+
+class Objective:
+    """The per-row objective ``(B,)`` for the fixed targets of one frame."""
+
+    def __init__(self, body: SimpleDummy, targets: FitTargets, config: FitConfig):
+        self.body, self.config = body, config
+        dt = config.dtype
+        self.points = targets.points.to(dt)
+        self.valid = targets.valid
+        self.count = targets.counts.clamp_min(1).to(dt)
+        self.weights = torch.tensor(config.weights, dtype=dt)
+        self.voxel = targets.voxel_size.to(dt)
+        self.radii = body.radii.to(dt).clone()
+        half_depth, half_width, _ = body.trunk
+        self.radii[0] = 0.5 * (half_depth + half_width)
+        if config.objective == "improved":
+            if targets.distance_maps is None:
+                raise TorchcapError("the improved objective needs the silhouettes and cameras of every fit row")
+            self.samples = surface_samples(body, config.samples_per_segment).to(dt)  # (J, M, 3)
+            self.maps = targets.distance_maps  # (V, C, H, W) float32
+            rows = targets.view
+            self.rigs = _cast(targets.rigs.index(rows), dt)
+            self.maps_rows = self.maps[rows].to(dt)  # (B, C, H, W)
+            self.focal = self.rigs.K[..., 0, 0].to(dt)  # (B, C)
+
+    def paper_D(self, poses: torch.Tensor) -> torch.Tensor:
+        """The paper's D ``(B,)``: weighted squared distance of each centre to its closest segment surface."""
+        d, j = self._closest(poses, surfaces=True)
+        return ((self.weights[j] * d * d) * self.valid).sum(-1)
+
+    def _closest(self, poses, surfaces: bool):
+        """Distance ``(B, N)`` of each centre to its closest segment, and that segment ``(B, N)``.
+
+        The assignment is found without gradients over all segments; the distance to the
+        assigned segment alone is then recomputed with gradients (same value, 14x less autograd).
+        """
+        sk = self.body(poses)
+        with torch.no_grad():
+            if surfaces:
+                dist = segment_sdf(self.body, _detached(sk), self.points).abs()  # (B, N, J)
+            else:
+                dist = (axis_distance(_detached(sk), self.points) - self.radii).abs()
+            j = dist.argmin(-1)  # assignment, reassigned at every call
+        if surfaces:
+            d = assigned_sdf(self.body, sk, self.points, j).abs()
+        else:
+            d = (assigned_axis_distance(sk, self.points, j) - self.radii[j]).abs()
+        return d, j
+
+    def __call__(self, poses: torch.Tensor) -> torch.Tensor:
+        objective = self.config.objective
+        if objective in ("paper", "axis"):
+            d, j = self._closest(poses, surfaces=objective == "paper")
+            return ((self.weights[j] * d * d) * self.valid).sum(-1) / self.count
+        sk = self.body(poses)
+        with torch.no_grad():
+            j = segment_sdf(self.body, _detached(sk), self.points).abs().argmin(-1)
+        s = assigned_sdf(self.body, sk, self.points, j)
+        tau = self.voxel[:, None]
+        outside = s > tau
+        huber = torch.where(outside, tau * (2 * s - tau), s * s)
+        hull_term = ((self.weights[j] * huber) * self.valid).sum(-1) / self.count
+        return hull_term + self.config.containment_weight * self._containment(sk)
+
+    def _containment(self, sk) -> torch.Tensor:
+        """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras."""
+        pts = torch.einsum("bjck,jmk->bjmc", sk.frames, self.samples) + sk.starts[:, :, None]
+        pts = pts.reshape(pts.shape[0], -1, 3)  # (B, P, 3)
+        uv, depth = project(pts, self.rigs)
+        b, c, p, _ = uv.shape
+        h, w = self.maps_rows.shape[-2:]
+        sizes = self.rigs.sizes.to(pts.dtype)  # (B, C, 2)
+        wi, hi = sizes[..., 0, None], sizes[..., 1, None]
+        u, v = uv[..., 0], uv[..., 1]
+        off_u = torch.relu(-u) + torch.relu(u - (wi - 1))
+        off_v = torch.relu(-v) + torch.relu(v - (hi - 1))
+        grid = torch.stack([u / (w - 1) * 2 - 1, v / (h - 1) * 2 - 1], -1).reshape(b * c, 1, p, 2)
+        sampled = torch.nn.functional.grid_sample(self.maps_rows.reshape(b * c, 1, h, w), grid, mode="bilinear",
+                                                  padding_mode="border", align_corners=True).reshape(b, c, p)
+        px = sampled + torch.sqrt(off_u * off_u + off_v * off_v + 1e-12) * ((off_u > 0) | (off_v > 0))
+        metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
+        present = self.rigs.camera_mask[..., None].to(pts.dtype)
+        return (metres * metres * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
+
+
+def _detached(sk: Skeleton) -> Skeleton:
+    return Skeleton(sk.starts.detach(), sk.ends.detach(), sk.frames.detach())
+
+
+def _gather_segment(x: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Per-point rows of a per-segment tensor: ``x`` ``(B, J, ...)``, ``j`` ``(B, N)`` -> ``(B, N, ...)``."""
+    b = torch.arange(x.shape[0])[:, None].expand_as(j)
+    return x[b, j]
+
+
+def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Signed distance ``(B, N)`` of each point to one given segment ``j`` ``(B, N)`` (equal to
+    ``segment_sdf(...).gather(-1, j)``, computed for that segment only)."""
+    frames, starts = _gather_segment(sk.frames, j), _gather_segment(sk.starts, j)  # (B, N, 3, 3), (B, N, 3)
+    local = (frames * (points - starts)[..., :, None]).sum(-2)  # R^T (p - s): (B, N, 3)
+    dtype = points.dtype
+    limb = cylinder_sdf(local, body.radii.to(dtype)[j], body.lengths.to(dtype)[j])
+    trunk = trunk_sdf(local, body)
+    return torch.where(j == 0, trunk, limb)
+
+
+def assigned_axis_distance(sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Distance ``(B, N)`` of each point to the axis of one given segment ``j`` ``(B, N)``."""
+    start, end = _gather_segment(sk.starts, j), _gather_segment(sk.ends, j)
+    seg = end - start
+    rel = points - start
+    t = ((rel * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+    return safe_norm(rel - t[..., None] * seg)
+
+
+def _cast(rigs: RigBatch, dtype) -> RigBatch:
+    return RigBatch(rigs.K.to(dtype), rigs.R.to(dtype), rigs.t.to(dtype), rigs.dist.to(dtype), rigs.sizes,
+                    rigs.camera_mask, rigs.names)
+
+
+def fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: FitConfig = FitConfig(),
+        first: bool = False) -> FitResult:
+    """Fit ``B`` rows at once with Adam.
+
+    Args:
+        init: ``(B, 32)`` starting postures.
+        targets: the rows' hulls (and silhouettes for the improved objective).
+        first: a start far from the answer (the first frame): a coarse stage at ``lr_first``
+            up to ``max_iterations_first`` steps, then the tracking stage.
+
+    Returns:
+        :class:`FitResult` with each row's best posture.
+    """
+    config.validate()
+    objective = Objective(body, targets, config)
+    poses = body.clamp(init.to(torch.float64)).to(config.dtype)
+    iterations = torch.zeros(poses.shape[0], dtype=torch.long)
+    stages = []
+    if first:
+        # the coarse stage uses the hull term alone: from the standing posture the
+        # silhouette-containment term would pin limbs inside the nearest silhouette
+        coarse = objective if config.objective != "improved" else Objective(body, targets, replace(config, objective="paper"))
+        stages.append((coarse, config.lr_first, config.max_iterations_first))
+    stages.append((objective, config.lr, config.max_iterations))
+    for stage_objective, lr, cap in stages:
+        poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config)
+        iterations += steps
+    with torch.no_grad():
+        final_loss = objective(poses)
+        D = objective.paper_D(poses).to(torch.float64)
+    return FitResult(poses.to(torch.float64), D, iterations, final_loss.to(torch.float64))
+
+
+def _adam(body, objective, start, active, lr, cap, config):
+    """One Adam stage with per-row stopping; returns each row's best posture and its step count.
+
+    A row stops once its objective has not fallen below ``(1 - rel_tol)`` times its best
+    value for ``patience`` consecutive steps; stopped rows keep their best posture.
+    """
+    dt = config.dtype
+    params = start.clone().requires_grad_(True)
+    opt = torch.optim.Adam([params], lr=lr)
+    lower, upper = body.lower_limits.to(dt), body.upper_limits.to(dt)
+    rows = params.shape[0]
+    active = active.clone()
+    best = torch.full((rows,), float("inf"), dtype=dt)
+    best_params = start.clone()
+    stall = torch.zeros(rows, dtype=torch.long)
+    steps = torch.zeros(rows, dtype=torch.long)
+    for _ in range(cap):
+        opt.zero_grad(set_to_none=True)
+        loss = objective(params)  # (B,)
+        current = loss.detach()
+        lower_than_best = active & (current < best)
+        best_params = torch.where(lower_than_best[:, None], params.detach(), best_params)
+        significant = current < best * (1 - config.rel_tol)
+        best = torch.where(lower_than_best, current, best)
+        stall = torch.where(significant, torch.zeros_like(stall), stall + 1)
+        active &= stall < config.patience
+        if not bool(active.any()):
+            break
+        (loss * active).sum().backward()
+        opt.step()
+        with torch.no_grad():
+            clamped = torch.maximum(torch.minimum(params, upper), lower)
+            params.copy_(torch.where(active[:, None], clamped, best_params))
+        steps += active
+    return best_params, steps
+
+
+def hull_centroid(targets: FitTargets) -> torch.Tensor:
+    """``(B, 3)`` centroid of each row's boundary centres."""
+    w = targets.valid.to(torch.float64)
+    return (targets.points * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp_min(1)
+
+
+def initial_posture(body: SimpleDummy, targets: FitTargets, heading: float) -> torch.Tensor:
+    """The standard standing posture at each hull's centroid, facing ``heading`` (radians): ``(B, 32)``.
+
+    The standing dummy's own boundary-like centroid (its surface samples' mean) is
+    placed on the hull's centroid.
+    """
+    stand = body.standing_pose(heading=heading)[None]
+    sk = body(stand)
+    samples = surface_samples(body, 48)
+    pts = torch.einsum("bjck,jmk->bjmc", sk.frames, samples) + sk.starts[:, :, None]
+    own = pts.reshape(-1, 3).mean(0)
+    centre = hull_centroid(targets)
+    poses = stand.repeat(centre.shape[0], 1)
+    poses[:, 0:3] = poses[:, 0:3] + (centre - own)
+    return poses
+
+
+@dataclass
+class CaptureResult:
+    """Motion capture of ``T`` frames for ``B`` rows."""
+
+    poses: torch.Tensor  # (T, B, 32)
+    starts: torch.Tensor  # (T, B, 32): the posture each frame's fit started from
+    objective_D: torch.Tensor  # (T, B)
+    iterations: torch.Tensor  # (T, B)
+    fit_ms: list[float] = field(default_factory=list)  # (T,) wall time of each frame's batched fit
+
+
+def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitConfig(), progress=None) -> CaptureResult:
+    """Track a sequence: ``frames`` yields the :class:`FitTargets` of frames 0, 1, ... (rows aligned).
+
+    Args:
+        frames: an iterable of per-frame targets (built from that frame's hulls and silhouettes only).
+        heading: the subject's initial heading (radians), the one prior the paper allows.
+        progress: optional callable ``(frame_index, poses (B, 32)) -> None`` run after each frame
+            (the command line writes each frame's result as soon as it exists).
+    """
+    poses, starts, Ds, its, ms = [], [], [], [], []
+    previous = None
+    for t, targets in enumerate(frames):
+        start = initial_posture(body, targets, heading) if previous is None else previous
+        t0 = time.perf_counter()
+        result = fit(body, start, targets, config, first=previous is None)
+        ms.append(1000 * (time.perf_counter() - t0))
+        starts.append(start)
+        poses.append(result.poses)
+        Ds.append(result.objective_D)
+        its.append(result.iterations)
+        previous = result.poses
+        if progress is not None:
+            progress(t, result.poses)
+    return CaptureResult(torch.stack(poses), torch.stack(starts), torch.stack(Ds), torch.stack(its), ms)
