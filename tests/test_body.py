@@ -95,3 +95,32 @@ def test_limits_clamp_and_penalty(body):
     p.requires_grad_(True)
     body.limit_penalty(p).sum().backward()
     assert torch.isfinite(p.grad).all() and p.grad[0, knee] < 0
+
+
+def reference_forward(body, poses):
+    """The obvious loop: one segment at a time, rotations from axis_rotation."""
+    from torchcap.body import SEGMENTS
+    from torchcap.rotations import axis_rotation
+
+    rot = [axis_rotation("z", poses[:, 3]) @ axis_rotation("y", poses[:, 4]) @ axis_rotation("x", poses[:, 5])]
+    starts, ends = [poses[:, :3]], [poses[:, :3] + body.lengths[0] * (rot[0] @ body.rest_directions[0])]
+    for j in range(1, 14):
+        seg = SEGMENTS[j]
+        k = 6 + 2 * (j - 1)
+        r = rot[seg.parent] @ axis_rotation(seg.axes[0], poses[:, k]) @ axis_rotation(seg.axes[1], poses[:, k + 1])
+        start = ends[seg.parent] if seg.hangs_at == "end" else starts[seg.parent]
+        rot.append(r)
+        starts.append(start)
+        ends.append(start + body.lengths[j] * (r @ body.rest_directions[j]))
+    return torch.stack(starts, 1), torch.stack(ends, 1), torch.stack(rot, 1) @ body.solid_offsets
+
+
+def test_forward_matches_reference_loop(body):
+    gen = torch.Generator().manual_seed(11)
+    for spread in (0.3, 1.0, 3.0):
+        poses = random_poses(gen, 20, body, spread=spread)
+        poses[:, 3:] += spread * torch.randn(20, 29, generator=gen, dtype=torch.float64)
+        sk = body(poses)
+        s, e, f = reference_forward(body, poses)
+        assert torch.allclose(sk.starts, s, atol=1e-12) and torch.allclose(sk.ends, e, atol=1e-12)
+        assert torch.allclose(sk.frames, f, atol=1e-12)

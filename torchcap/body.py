@@ -186,6 +186,27 @@ def _solid_frame_offset(rest_direction: tuple[float, float, float]) -> torch.Ten
     return torch.stack([x, y, d], dim=1)
 
 
+def _angle_axes() -> list[str]:
+    """Rotation axis of each of the 29 angles (parameters 3..31), in layout order."""
+    axes = ["z", "y", "x"]
+    for seg in SEGMENTS[1:]:
+        axes += list(seg.axes)
+    return axes
+
+
+def _skew(axis: str) -> torch.Tensor:
+    k = torch.zeros(3, dtype=torch.float64)
+    k["xyz".index(axis)] = 1.0
+    return torch.tensor([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]], dtype=torch.float64)
+
+
+def _depth(j: int) -> int:
+    return 0 if SEGMENTS[j].parent < 0 else 1 + _depth(SEGMENTS[j].parent)
+
+
+_LEVELS = [[j for j in range(1, N_SEGMENTS) if _depth(j) == d] for d in range(1, 1 + max(_depth(j) for j in range(N_SEGMENTS)))]
+
+
 @dataclass
 class Skeleton:
     """Forward-kinematics output for a batch of postures.
@@ -228,6 +249,9 @@ class SimpleDummy(torch.nn.Module):
         self.register_buffer("rest_directions", torch.tensor([s.rest_direction for s in SEGMENTS], dtype=torch.float64))
         self.register_buffer("solid_offsets", torch.stack([_solid_frame_offset(s.rest_direction) for s in SEGMENTS]))
         self.trunk = (TRUNK_HALF_DEPTH, TRUNK_HALF_WIDTH, TRUNK_CORNER_RADIUS)
+        skews = torch.stack([_skew(a) for a in _angle_axes()])  # (29, 3, 3)
+        self.register_buffer("angle_skews", skews)
+        self.register_buffer("angle_skews_sq", skews @ skews)
 
     # --- kinematics -------------------------------------------------------------------------
     def forward(self, poses: torch.Tensor) -> Skeleton:
@@ -242,24 +266,33 @@ class SimpleDummy(torch.nn.Module):
         if poses.shape[-1] != N_PARAMS:
             raise ValueError(f"poses must have {N_PARAMS} parameters in the last dimension, got {tuple(poses.shape)}")
         dtype = poses.dtype
-        root = poses[:, 0:3]
-        heading, flexion, bend = poses[:, 3], poses[:, 4], poses[:, 5]
+        # 1. every joint rotation at once (Rodrigues about fixed unit axes): (B, 29, 3, 3)
+        angles = poses[:, 3:]
+        s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
+        K, K2 = self.angle_skews.to(dtype), self.angle_skews_sq.to(dtype)
+        R = torch.eye(3, dtype=dtype) + s * K + (1 - c) * K2
+        # 2. the breast, then each segment's own two rotations
+        rot = {0: R[:, 0] @ R[:, 1] @ R[:, 2]}
+        local = R[:, 3::2] @ R[:, 4::2]  # (B, 13, 3, 3), segment j at j - 1
         rest = self.rest_directions.to(dtype)
         lengths = self.lengths.to(dtype)
-        rot = [axis_rotation("z", heading) @ axis_rotation("y", flexion) @ axis_rotation("x", bend)]
-        starts = [root]
-        ends = [root + lengths[0] * (rot[0] @ rest[0])]
-        for j in range(1, N_SEGMENTS):
-            seg = SEGMENTS[j]
-            k = 6 + 2 * (j - 1)
-            local = axis_rotation(seg.axes[0], poses[:, k]) @ axis_rotation(seg.axes[1], poses[:, k + 1])
-            r = rot[seg.parent] @ local
-            start = ends[seg.parent] if seg.hangs_at == "end" else starts[seg.parent]
-            rot.append(r)
-            starts.append(start)
-            ends.append(start + lengths[j] * (r @ rest[j]))
-        rotations = torch.stack(rot, dim=1)  # (B, J, 3, 3)
+        starts = {0: poses[:, 0:3]}
+        ends = {0: starts[0] + lengths[0] * (rot[0] @ rest[0])}
+        # 3. down the tree one depth at a time, all segments of a depth in one product
+        for level in _LEVELS:
+            parents = [SEGMENTS[j].parent for j in level]
+            parent_rot = torch.stack([rot[p] for p in parents], 1)  # (B, L, 3, 3)
+            r = parent_rot @ local[:, [j - 1 for j in level]]
+            axis = r @ rest[level][..., None]  # (B, L, 3, 1)
+            for i, j in enumerate(level):
+                p = SEGMENTS[j].parent
+                rot[j] = r[:, i]
+                starts[j] = ends[p] if SEGMENTS[j].hangs_at == "end" else starts[p]
+                ends[j] = starts[j] + lengths[j] * axis[:, i, :, 0]
+        rotations = torch.stack([rot[j] for j in range(N_SEGMENTS)], dim=1)  # (B, J, 3, 3)
         frames = rotations @ self.solid_offsets.to(dtype)
+        starts = [starts[j] for j in range(N_SEGMENTS)]
+        ends = [ends[j] for j in range(N_SEGMENTS)]
         return Skeleton(torch.stack(starts, 1), torch.stack(ends, 1), frames)
 
     # --- postures ---------------------------------------------------------------------------

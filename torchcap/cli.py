@@ -122,16 +122,9 @@ def _warn_blind_cameras(rig, bounds) -> None:
 def cmd_carve(args: argparse.Namespace) -> int:
     from torchcap.cameras import RigBatch
     from torchcap.carve import carve
-    from torchcap.grid import VoxelGrid
-    from torchcap.io import first_rig, mask_frames, read_masks, read_rigs, select_frames
+    from torchcap.io import read_masks
 
-    bounds = _bounds(args.bounds)
-    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
-    rig0 = first_rig(args.calib)
-    masks_dir = Path(args.masks)
-    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
-    rigs = read_rigs(args.calib, frames)
-    _warn_blind_cameras(rigs[0], bounds)
+    grid, rig0, masks_dir, frames, rigs = _read_layout(args)
     if not args.json:
         print(f"carving {len(frames)} frame(s), {len(rig0)} cameras, {args.voxel:g} mm voxels "
               f"({grid.shape[0]} x {grid.shape[1]} x {grid.shape[2]})")
@@ -161,14 +154,34 @@ def cmd_carve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_carve(sub) -> None:
-    p = sub.add_parser("carve", help="carve voxel visual hulls from a calibration file and silhouette masks")
+def _add_layout_arguments(p) -> None:
+    """The options that name a studio layout on disk and the carving grid (carve, capture)."""
     p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
     p.add_argument("--masks", required=True, help="folder with one sub-folder of PNG masks per camera")
     p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
     p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="carving bounds in metres (default: the 4 m x 4 m active area, 0 to 2.2 m high)")
     p.add_argument("--frames", help="frame range a:b[:step] (frame numbers, b excluded)")
+
+
+def _read_layout(args: argparse.Namespace):
+    """Grid, first rig, mask folder, frame numbers and per-frame rigs named by the layout options."""
+    from torchcap.grid import VoxelGrid
+    from torchcap.io import first_rig, mask_frames, read_rigs, select_frames
+
+    bounds = _bounds(args.bounds)
+    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
+    rig0 = first_rig(args.calib)
+    masks_dir = Path(args.masks)
+    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
+    rigs = read_rigs(args.calib, frames)
+    _warn_blind_cameras(rigs[0], bounds)
+    return grid, rig0, masks_dir, frames, rigs
+
+
+def _add_carve(sub) -> None:
+    p = sub.add_parser("carve", help="carve voxel visual hulls from a calibration file and silhouette masks")
+    _add_layout_arguments(p)
     p.add_argument("--out", help="write the hull's boundary surface as PLY (one file per frame when several)")
     p.add_argument("--connected-only", action="store_true",
                    help="write only the component the paper's tracker keeps (the largest) to --out")
@@ -187,18 +200,11 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from torchcap.cameras import RigBatch
     from torchcap.carve import carve
     from torchcap.fit import FitConfig, capture, make_targets
-    from torchcap.grid import VoxelGrid
-    from torchcap.io import first_rig, mask_frames, read_masks, read_rigs, select_frames
+    from torchcap.io import read_masks
 
     config = FitConfig(objective=args.objective)
     config.validate()
-    bounds = _bounds(args.bounds)
-    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
-    rig0 = first_rig(args.calib)
-    masks_dir = Path(args.masks)
-    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
-    rigs = read_rigs(args.calib, frames)
-    _warn_blind_cameras(rigs[0], bounds)
+    grid, rig0, masks_dir, frames, rigs = _read_layout(args)
     body = SimpleDummy()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -235,14 +241,10 @@ def _add_capture(sub) -> None:
     from torchcap.fit import OBJECTIVES
 
     p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
-    p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
-    p.add_argument("--masks", required=True, help="folder with one sub-folder of PNG masks per camera")
-    p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
+    _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
     p.add_argument("--objective", choices=OBJECTIVES, default="paper")
-    p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"))
-    p.add_argument("--frames", help="frame range a:b[:step]")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_capture)
 
@@ -284,33 +286,41 @@ def _add_bench(sub) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Walk, P1+top: render, carve at 50 mm, print volume ratios (grows with the fitting and sweep stages)."""
+    """Walk, P1+top, 50 mm: render, carve, capture with both objectives, compare with the paper's Table 1."""
     from torchcap.body import SimpleDummy
     from torchcap.cameras import RigBatch
     from torchcap.carve import carve
+    from torchcap.fit import FitConfig, capture, make_targets
     from torchcap.grid import VoxelGrid
+    from torchcap.io import write_poses
+    from torchcap.metrics import posture_error, summary
     from torchcap.motions import motion
-    from torchcap.rigs import preset_rigs
+    from torchcap.rigs import preset
     from torchcap.silhouettes import render
     from torchcap.volume import union_volume
 
     out = Path(args.out)
     start = time.perf_counter()
-    code = cmd_render(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512], frames=None))
+    cmd_render(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512], frames=None))
     body = SimpleDummy()
     poses = motion("walk", body)
-    rigs = preset_rigs("P1+top", poses)
-    sil = render(body, poses, rigs[0])
-    true = union_volume(body, poses)
-    for mm in (50, 35, 20):
-        t0 = time.perf_counter()
-        hulls = carve(sil, RigBatch.stack(rigs), [VoxelGrid.from_bounds(voxel_size=mm / 1000)])
-        ms = 1000 * (time.perf_counter() - t0) / len(hulls)
-        ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / true
-        print(f"carve {mm} mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f}), "
-              f"{ms:.1f} ms per frame")
-    print(f"demo done in {time.perf_counter() - start:.1f} s; files in {out}")
-    return code
+    rig = preset("P1+top")
+    sil = render(body, poses, rig)
+    batch = RigBatch.stack([rig] * len(poses))
+    hulls = carve(sil, batch, [VoxelGrid.from_bounds(voxel_size=0.05)])
+    ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / union_volume(body, poses)
+    print(f"carved 42 frames at 50 mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f})")
+    print(f"{'':24} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
+    print(f"{'paper (Table 1)':24} {10.259:7.2f} {1.721:6.2f} {7.160:6.2f} {15.300:6.2f}")
+    for objective in ("paper", "improved"):
+        frames = (make_targets([h], sil[f:f + 1], rig.batch(), [0]) for f, h in enumerate(hulls))
+        result = capture(body, frames, 0.0, FitConfig(objective=objective))
+        s = summary(posture_error(body, poses, result.poses[:, 0]))
+        print(f"{'torchcap, ' + objective:24} {s['mean']:7.2f} {s['std']:6.2f} {s['min']:6.2f} {s['max']:6.2f}   "
+              f"({sum(result.fit_ms) / 1000:.1f} s fit)", flush=True)
+        write_poses(result.poses[:, 0], out / f"fitted_{objective}.csv")
+    print(f"demo done in {time.perf_counter() - start:.0f} s; files in {out}/")
+    return 0
 
 
 def _add_demo(sub) -> None:

@@ -16,10 +16,12 @@ from torchcap.body import SimpleDummy, Skeleton
 
 
 def safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """Euclidean norm over ``dim`` with a finite (zero) gradient at the zero vector."""
-    sq = (x * x).sum(dim)
-    positive = sq > 0
-    return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+    """Euclidean norm over ``dim`` with a finite (zero) gradient at the zero vector.
+
+    ``torch.linalg.vector_norm``'s backward masks the zero vector to a zero gradient;
+    ``test_gradients_finite_on_degenerate_points`` keeps that promise under test.
+    """
+    return torch.linalg.vector_norm(x, dim=dim)
 
 
 def to_local(points: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
@@ -32,8 +34,13 @@ def to_local(points: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
     Returns:
         ``(B, N, J, 3)`` local coordinates.
     """
-    rel = points[:, :, None, :] - skeleton.starts[:, None, :, :]  # (B, N, J, 3)
-    return torch.einsum("bjkc,bnjk->bnjc", skeleton.frames, rel)
+    # one batched product: local = F^T p - F^T s, as (B, N, 4) @ (B, 4, J * 3)
+    frames, starts = skeleton.frames, skeleton.starts  # (B, J, 3, 3), (B, J, 3)
+    b, j = starts.shape[:2]
+    rot = frames.permute(0, 2, 1, 3).reshape(b, 3, j * 3)  # [k, (j, c)] = F[j][k, c]
+    shift = -(starts[:, :, None, :] @ frames)[:, :, 0, :].reshape(b, 1, j * 3)  # -(F^T s) as a row
+    ones = torch.ones(*points.shape[:2], 1, dtype=points.dtype, device=points.device)
+    return (torch.cat([points, ones], -1) @ torch.cat([rot, shift], 1)).reshape(b, points.shape[1], j, 3)
 
 
 def _extrude(section_sdf: torch.Tensor, height: torch.Tensor, length: torch.Tensor) -> torch.Tensor:

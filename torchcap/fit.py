@@ -12,7 +12,7 @@ Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
   every silhouette cone, so points sampled on the fitted dummy's surface pay
   their squared distance (in metres at their depth) to the silhouette in every
   camera; and since bulges and phantoms only ever add volume *outside* the
-  body, the hull term is the paper's with a Huber kernel of one voxel for
+  body, the hull term is the paper's with a Huber kernel (25 mm) for
   centres outside the dummy, so far-away excess volume cannot drag it.
 
 Adam minimises the per-row mean of the objective (the optimiser's step does not
@@ -43,7 +43,7 @@ from torchcap.mesh import solid_meshes
 
 OBJECTIVES = ("paper", "axis", "improved")
 
-#: Segment weights w_j found by the sweep recorded in reports/weights.md (walk, P1+top, 35 mm).
+#: Segment weights w_j, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and 35 mm).
 DEFAULT_WEIGHTS = (1.0,) * 14
 
 
@@ -69,6 +69,9 @@ class FitConfig:
     """... for this many consecutive steps."""
     containment_weight: float = 10.0
     """Weight of the silhouette-containment term of the improved objective."""
+    huber_m: float = 0.025
+    """Huber threshold of the improved objective's hull term, metres (about half a 50 mm voxel,
+    a 20 mm voxel: chosen on the walk at 50 and 20 mm, see the closing note of issue 4)."""
     samples_per_segment: int = 48
     """Surface points per segment for the containment term."""
     dtype: torch.dtype = torch.float32
@@ -178,7 +181,6 @@ class Objective:
         self.valid = targets.valid
         self.count = targets.counts.clamp_min(1).to(dt)
         self.weights = torch.tensor(config.weights, dtype=dt)
-        self.voxel = targets.voxel_size.to(dt)
         self.radii = body.radii.to(dt).clone()
         half_depth, half_width, _ = body.trunk
         self.radii[0] = 0.5 * (half_depth + half_width)
@@ -225,7 +227,7 @@ class Objective:
         with torch.no_grad():
             j = segment_sdf(self.body, _detached(sk), self.points).abs().argmin(-1)
         s = assigned_sdf(self.body, sk, self.points, j)
-        tau = self.voxel[:, None]
+        tau = self.config.huber_m
         outside = s > tau
         huber = torch.where(outside, tau * (2 * s - tau), s * s)
         hull_term = ((self.weights[j] * huber) * self.valid).sum(-1) / self.count

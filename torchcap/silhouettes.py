@@ -18,7 +18,7 @@ segment's bounding sphere are cast exactly.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from collections import OrderedDict
 
 import torch
 
@@ -159,20 +159,22 @@ def _camera_tiles(rig: Rig, camera: int) -> _CameraTiles:
     return _CameraTiles(origin, dirs, tiles, axis, half_angle)
 
 
-@lru_cache(maxsize=64)
-def _tiles_cached(key: tuple) -> _CameraTiles:
-    rig, camera = _KEYED[key]
-    return _camera_tiles(rig, camera)
-
-
-_KEYED: dict[tuple, tuple[Rig, int]] = {}
+_TILE_CACHE: "OrderedDict[tuple, _CameraTiles]" = OrderedDict()
+_TILE_CACHE_SIZE = 64
 
 
 def _tiles(rig: Rig, camera: int) -> _CameraTiles:
-    key = (camera, tuple(rig.K[camera].flatten().tolist()), tuple(rig.R[camera].flatten().tolist()),
+    """Ray and tile tables of one camera, cached by its calibration values (least recently used out)."""
+    key = (tuple(rig.K[camera].flatten().tolist()), tuple(rig.R[camera].flatten().tolist()),
            tuple(rig.t[camera].tolist()), tuple(rig.dist[camera].tolist()), tuple(rig.sizes[camera].tolist()))
-    _KEYED[key] = (rig, camera)
-    return _tiles_cached(key)
+    if key in _TILE_CACHE:
+        _TILE_CACHE.move_to_end(key)
+        return _TILE_CACHE[key]
+    tiles = _camera_tiles(rig, camera)
+    _TILE_CACHE[key] = tiles
+    if len(_TILE_CACHE) > _TILE_CACHE_SIZE:
+        _TILE_CACHE.popitem(last=False)
+    return tiles
 
 
 def render_camera(prims: Primitives, starts: torch.Tensor, frames: torch.Tensor, rig: Rig, camera: int,
