@@ -223,6 +223,8 @@ def test_empty_silhouettes(walk_dir, tmp_path, capsys):
     ([], -5, "positive"),
     ([], 0.1, "more than half of this machine"),
     (["--frames", "50:60"], 50, "selects none"),
+    (["--frames", "0:4:0"], 50, "step must be positive"),
+    (["--frames", "a:b"], 50, "--frames must look like"),
 ])
 def test_bad_grid_options(walk_dir, capsys, extra, voxel, message):
     code, _, err = _carve(capsys, walk_dir, *extra, voxel=voxel)

@@ -29,6 +29,15 @@ def _positive_size(text: str) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
+    _render_layout(args)
+    return 0
+
+
+def _render_layout(args: argparse.Namespace, keep: bool = False):
+    """Render a motion into the layout of :mod:`torchcap.io` and print a summary.
+
+    Returns the postures ``(T, 32)``, the ``T`` rigs and, with ``keep``, the silhouettes ``(T, C, H, W)``.
+    """
     from torchcap import rigs as rig_presets
     from torchcap.body import SimpleDummy
     from torchcap.calibration import write_calibration
@@ -59,11 +68,13 @@ def cmd_render(args: argparse.Namespace) -> int:
         (out / "masks" / name).mkdir(exist_ok=True)
     start = time.perf_counter()
     seconds = 0.0
-    pixels = []
+    pixels, kept = [], []
     for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
         t0 = time.perf_counter()
         sil = render(body, poses[i:i + 8], rigs[i:i + 8])
         seconds += time.perf_counter() - t0
+        if keep:
+            kept.append(sil)
         for k in range(sil.shape[0]):
             for c, name in enumerate(rigs[0].names):
                 w, h = (int(s) for s in rigs[i + k].sizes[c])
@@ -77,7 +88,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
-    return 0
+    return poses, rigs, (torch.cat(kept) if keep else None)
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
@@ -294,26 +305,23 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from torchcap.grid import VoxelGrid
     from torchcap.io import write_poses
     from torchcap.metrics import posture_error, summary
-    from torchcap.motions import motion
-    from torchcap.rigs import preset
-    from torchcap.silhouettes import render
     from torchcap.volume import union_volume
 
     out = Path(args.out)
     start = time.perf_counter()
-    cmd_render(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512], frames=None))
+    poses, rigs, sil = _render_layout(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512],
+                                                         frames=None), keep=True)
     body = SimpleDummy()
-    poses = motion("walk", body)
-    rig = preset("P1+top")
-    sil = render(body, poses, rig)
-    batch = RigBatch.stack([rig] * len(poses))
+    rig = rigs[0]
+    batch = RigBatch.stack(rigs)
     hulls = carve(sil, batch, [VoxelGrid.from_bounds(voxel_size=0.05)])
     ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / union_volume(body, poses)
     print(f"carved 42 frames at 50 mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f})")
     print(f"{'':24} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
     print(f"{'paper (Table 1)':24} {10.259:7.2f} {1.721:6.2f} {7.160:6.2f} {15.300:6.2f}")
     for objective in ("paper", "improved"):
-        frames = (make_targets([h], sil[f:f + 1], rig.batch(), [0]) for f, h in enumerate(hulls))
+        frames = (make_targets([h], sil[f:f + 1], rig.batch(), [0]) if objective == "improved" else make_targets([h])
+                  for f, h in enumerate(hulls))
         result = capture(body, frames, 0.0, FitConfig(objective=objective))
         s = summary(posture_error(body, poses, result.poses[:, 0]))
         print(f"{'torchcap, ' + objective:24} {s['mean']:7.2f} {s['std']:6.2f} {s['min']:6.2f} {s['max']:6.2f}   "

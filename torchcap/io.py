@@ -72,6 +72,8 @@ def parse_frames(spec: str | None) -> slice | None:
         return slice(parts[0], parts[0] + 1)
     if len(parts) > 3:
         raise TorchcapError(f"--frames must look like 0:10, 5 or 0:40:2, got {spec!r}")
+    if len(parts) == 3 and parts[2] is not None and parts[2] <= 0:
+        raise TorchcapError(f"--frames step must be positive, got {parts[2]}")
     return slice(*parts)
 
 
@@ -192,8 +194,6 @@ def select_frames(frames: list[int], spec: str | None) -> list[int]:
         return frames
     start = 0 if sel.start is None else sel.start
     step = 1 if sel.step is None else sel.step
-    if step <= 0:
-        raise TorchcapError(f"--frames step must be positive, got {step}")
     stop = sel.stop
     chosen = [f for f in frames if f >= start and (stop is None or f < stop) and (f - start) % step == 0]
     if not chosen:
