@@ -137,3 +137,12 @@ def test_config_validation():
         FitConfig(objective="magic").validate()
     with pytest.raises(TorchcapError, match="weights"):
         FitConfig(weights=(1.0,) * 3).validate()
+
+
+def test_step_defaults_per_objective():
+    from torchcap.fit import STEP_DEFAULTS
+
+    for objective, (lr, decay) in STEP_DEFAULTS.items():
+        resolved = FitConfig(objective=objective).resolved()
+        assert (resolved.lr, resolved.lr_decay) == (lr, decay)
+    assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003

@@ -68,3 +68,13 @@ def test_summary_statistics():
     s = summary(torch.tensor([1.0, 2.0, 3.0, 4.0], dtype=torch.float64))
     assert s == {"mean": 2.5, "std": pytest.approx(math.sqrt(1.25)), "variance": pytest.approx(1.25), "min": 1.0,
                  "max": 4.0}
+
+
+def test_public_api_path():
+    import torchcap
+
+    body = torchcap.SimpleDummy()
+    pose = body.standing_pose()[None]
+    moved = pose.clone()
+    moved[0, 2] += 0.01
+    assert float(torchcap.metrics.posture_error(body, pose, moved)[0]) == pytest.approx(10.0, abs=1e-9)

@@ -27,9 +27,10 @@ Batch letters in shape docstrings:
 * ``X x Y x Z`` voxels along x, y, z
 """
 
+from torchcap import metrics
 from torchcap.body import SimpleDummy
 from torchcap.cameras import Rig, RigBatch, project
 from torchcap.errors import TorchcapError
 
-__all__ = ["SimpleDummy", "Rig", "RigBatch", "project", "TorchcapError"]
+__all__ = ["SimpleDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
 __version__ = "0.1.0"

@@ -43,6 +43,11 @@ from torchcap.mesh import solid_meshes
 
 OBJECTIVES = ("paper", "axis", "improved")
 
+#: Tracking step size and per-step decay of each objective, from `torchcap bench fit` runs on the walk
+#: (35 mm, six rigs): the paper's objective keeps its accuracy with a larger, decaying step (94 against
+#: 111 ms per rig-frame); the improved one loses 1.8 mm with it, so it keeps a constant 0.01.
+STEP_DEFAULTS = {"paper": (0.015, 0.98), "axis": (0.015, 0.98), "improved": (0.01, 1.0)}
+
 #: Segment weights w_j, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and 35 mm).
 DEFAULT_WEIGHTS = (1.0,) * 14
 
@@ -55,10 +60,13 @@ class FitConfig:
     """``"paper"``, ``"axis"`` or ``"improved"`` (module docstring)."""
     weights: tuple[float, ...] = DEFAULT_WEIGHTS
     """Segment weights ``w_j`` in segment order."""
-    lr: float = 0.01
-    """Adam step size while tracking (radians / metres per step, roughly)."""
+    lr: float | None = None
+    """Adam step size while tracking (radians / metres per step, roughly); None: the objective's
+    own (``STEP_DEFAULTS``)."""
     lr_first: float = 0.05
     """Adam step size of the coarse first stage of frame 0, which starts from the standing posture."""
+    lr_decay: float | None = None
+    """Per-step factor on the step size within a frame's fit (1 keeps it constant); None: the objective's own."""
     max_iterations: int = 150
     """Iteration cap per tracked frame."""
     max_iterations_first: int = 400
@@ -77,13 +85,22 @@ class FitConfig:
     dtype: torch.dtype = torch.float32
     """Working precision of the fit."""
 
+    def resolved(self) -> "FitConfig":
+        """This config with the objective's step defaults filled in, validated."""
+        self.validate()
+        lr, decay = STEP_DEFAULTS[self.objective]
+        return replace(self, lr=lr if self.lr is None else self.lr, lr_decay=decay if self.lr_decay is None else self.lr_decay)
+
     def validate(self) -> None:
         if self.objective not in OBJECTIVES:
             raise TorchcapError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if self.lr_decay is not None and not 0 < self.lr_decay <= 1:
+            raise TorchcapError("lr_decay must be in (0, 1]")
         if len(self.weights) != 14 or any(not (w > 0) for w in self.weights):
             raise TorchcapError("weights must be 14 positive numbers, one per segment")
         for name in ("lr", "lr_first", "rel_tol"):
-            if not getattr(self, name) > 0:
+            value = getattr(self, name)
+            if value is not None and not value > 0:
                 raise TorchcapError(f"{name} must be positive")
         for name in ("max_iterations", "max_iterations_first", "patience"):
             if int(getattr(self, name)) < 1:
@@ -302,7 +319,7 @@ def fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: FitC
     Returns:
         :class:`FitResult` with each row's best posture.
     """
-    config.validate()
+    config = config.resolved()
     objective = Objective(body, targets, config)
     poses = body.clamp(init.to(torch.float64)).to(config.dtype)
     iterations = torch.zeros(poses.shape[0], dtype=torch.long)
@@ -331,6 +348,7 @@ def _adam(body, objective, start, active, lr, cap, config):
     dt = config.dtype
     params = start.clone().requires_grad_(True)
     opt = torch.optim.Adam([params], lr=lr)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=config.lr_decay)
     lower, upper = body.lower_limits.to(dt), body.upper_limits.to(dt)
     rows = params.shape[0]
     active = active.clone()
@@ -352,6 +370,7 @@ def _adam(body, objective, start, active, lr, cap, config):
             break
         (loss * active).sum().backward()
         opt.step()
+        schedule.step()
         with torch.no_grad():
             clamped = torch.maximum(torch.minimum(params, upper), lower)
             params.copy_(torch.where(active[:, None], clamped, best_params))
