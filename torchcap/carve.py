@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from torchcap.cameras import DTYPE, RigBatch, Rig
+from torchcap.cameras import DTYPE, Rig, RigBatch, distort
 from torchcap.grid import VoxelGrid
 
 CORNERS = torch.tensor([[dx, dy, dz] for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)], dtype=torch.long)  # (8, 3)
@@ -525,8 +525,6 @@ def internal_points(views: _Views, view: torch.Tensor, points: torch.Tensor) -> 
     safe = torch.where(front, depth, torch.ones_like(depth))
     xy = cam[..., :2] / safe[..., None]
     if views.distorted:
-        from torchcap.cameras import distort
-
         xy = distort(xy, views.dist[view])
     u = K[..., 0, 0, None] * xy[..., 0] + K[..., 0, 1, None] * xy[..., 1] + K[..., 0, 2, None]
     v = K[..., 1, 1, None] * xy[..., 1] + K[..., 1, 2, None]
