@@ -17,10 +17,11 @@ Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
 
 Adam minimises the per-row mean of the objective (the optimiser's step does not
 depend on the hull size); the reported ``D`` is the paper's sum. A row stops
-when the relative decrease of its objective stays below ``rel_tol`` for
-``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep
-their posture while the others go on. After every step the posture is
-projected onto the joint limits.
+once its objective has not fallen below ``(1 - rel_tol)`` times its best value
+for ``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep
+their best posture while the others go on. Step sizes (and their per-step
+decay) default per objective (``STEP_DEFAULTS``). After every step the posture
+is projected onto the joint limits.
 
 Motion capture (section 3.5): frame 0 starts from the standing posture placed
 at the hull's centroid with the subject's initial heading; every later frame
@@ -78,8 +79,8 @@ class FitConfig:
     containment_weight: float = 10.0
     """Weight of the silhouette-containment term of the improved objective."""
     huber_m: float = 0.025
-    """Huber threshold of the improved objective's hull term, metres (about half a 50 mm voxel,
-    a 20 mm voxel: chosen on the walk at 50 and 20 mm, see the closing note of issue 4)."""
+    """Huber threshold of the improved objective's hull term, metres. Chosen on the walk: half a voxel
+    was best at 50 mm and a whole voxel at 20 mm, so the threshold is a fixed 25 mm."""
     samples_per_segment: int = 48
     """Surface points per segment for the containment term."""
     dtype: torch.dtype = torch.float32
