@@ -77,7 +77,7 @@ def test_objective_gradients_finite_at_zero_pose_and_on_surfaces(walk, objective
     on_axis = 0.5 * (sk.starts + sk.ends)[0]
     on_surface = on_axis + body.radii[:, None] * sk.frames[0, :, :, 0]
     pts = torch.cat([on_axis, on_surface, hulls[0].boundary_centres[:50]])
-    targets = FitTargets(pts[None], torch.ones(1, len(pts), dtype=torch.bool), torch.tensor([0.05], dtype=torch.float64))
+    targets = FitTargets(pts[None], torch.ones(1, len(pts), dtype=torch.bool))
     if objective == "improved":
         full = make_targets([hulls[0]], sil[:1], rig.batch(), [0])
         targets.distance_maps, targets.view, targets.rigs = full.distance_maps, full.view, full.rigs

@@ -60,7 +60,6 @@ from dataclasses import dataclass
 
 import torch
 
-from torchcap.rotations import axis_rotation
 
 N_PARAMS = 32
 N_SEGMENTS = 14

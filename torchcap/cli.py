@@ -36,7 +36,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 def _render_layout(args: argparse.Namespace, keep: bool = False):
     """Render a motion into the layout of :mod:`torchcap.io` and print a summary.
 
-    Returns the postures ``(T, 32)``, the ``T`` rigs and, with ``keep``, the silhouettes ``(T, C, H, W)``.
+    Returns the postures ``(T, 32)``, the ``T`` rigs, the true volumes ``(T,)`` and, with ``keep``, the
+    silhouettes ``(T, C, H, W)``.
     """
     from torchcap import rigs as rig_presets
     from torchcap.body import SimpleDummy
@@ -88,7 +89,7 @@ def _render_layout(args: argparse.Namespace, keep: bool = False):
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
-    return poses, rigs, (torch.cat(kept) if keep else None)
+    return poses, rigs, volume, (torch.cat(kept) if keep else None)
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
@@ -305,17 +306,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from torchcap.grid import VoxelGrid
     from torchcap.io import write_poses
     from torchcap.metrics import posture_error, summary
-    from torchcap.volume import union_volume
 
     out = Path(args.out)
     start = time.perf_counter()
-    poses, rigs, sil = _render_layout(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512],
+    poses, rigs, true_volume, sil = _render_layout(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512],
                                                          frames=None), keep=True)
     body = SimpleDummy()
     rig = rigs[0]
     batch = RigBatch.stack(rigs)
     hulls = carve(sil, batch, [VoxelGrid.from_bounds(voxel_size=0.05)])
-    ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / union_volume(body, poses)
+    ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / true_volume
     print(f"carved 42 frames at 50 mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f})")
     print(f"{'':24} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
     print(f"{'paper (Table 1)':24} {10.259:7.2f} {1.721:6.2f} {7.160:6.2f} {15.300:6.2f}")

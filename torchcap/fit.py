@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -115,7 +116,6 @@ class FitTargets:
     Attributes:
         points: ``(B, N, 3)`` boundary-voxel centres, padded.
         valid: ``(B, N)`` booleans marking the real centres.
-        voxel_size: ``(B,)`` metres.
         distance_maps: for the improved objective, ``(V, C, H, W)`` distance (pixels) from each
             pixel to the nearest set silhouette pixel, 0 on the silhouette.
         view: ``(B,)`` long, the view (rig-frame) of each row into ``distance_maps``/``rigs``.
@@ -124,7 +124,6 @@ class FitTargets:
 
     points: torch.Tensor
     valid: torch.Tensor
-    voxel_size: torch.Tensor
     distance_maps: torch.Tensor | None = None
     view: torch.Tensor | None = None
     rigs: RigBatch | None = None
@@ -160,15 +159,23 @@ def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch 
         k = hull.boundary_voxels
         points[b, :k] = hull.boundary_centres
         valid[b, :k] = True
-    size = torch.tensor([h.grid.voxel_size for h in hulls], dtype=torch.float64)
     if masks is None:
-        return FitTargets(points, valid, size)
+        return FitTargets(points, valid)
     maps = silhouette_distance_maps(masks)
-    return FitTargets(points, valid, size, maps, torch.tensor(view, dtype=torch.long), rigs)
+    return FitTargets(points, valid, maps, torch.tensor(view, dtype=torch.long), rigs)
 
 
 def surface_samples(body: SimpleDummy, per_segment: int) -> torch.Tensor:
-    """``(J, M, 3)`` points evenly on each solid's surface, in its local frame (deterministic)."""
+    """``(J, M, 3)`` points evenly on each solid's surface, in its local frame (deterministic).
+
+    Cached by the body's dimensions: every frame's fit asks for the same samples.
+    """
+    dims = (tuple(body.radii.tolist()), tuple(body.lengths.tolist()), tuple(body.trunk))
+    return _surface_samples(body, dims, per_segment).clone()
+
+
+@lru_cache(maxsize=8)
+def _surface_samples(body: SimpleDummy, dims: tuple, per_segment: int) -> torch.Tensor:
     import trimesh
 
     out = []
