@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.distances import axis_distance, segment_sdf, surface_distance, to_local
+from torchcap.distances import axis_distance, nearest_surface, segment_sdf, surface_distance, to_local
 from torchcap.testing import random_poses
 
 
@@ -125,3 +125,23 @@ def test_gradients_finite_on_degenerate_points(where):
     a = axis_distance(body(poses), pts)
     a.sum().backward()
     assert torch.isfinite(poses.grad).all()
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_nearest_surface_matches_surface_distance(dtype):
+    """The fit's fast reassignment picks a segment at the minimum surface distance, for many random cases."""
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(11)
+    for _ in range(8):
+        poses = random_poses(gen, 4, body)
+        sk = body(poses)
+        pts = torch.rand(4, 3000, 3, generator=gen, dtype=torch.float64) * torch.tensor([1.4, 1.4, 1.9]) \
+            + torch.tensor([-0.7, -0.7, 0.05])
+        pts[:, :14] = 0.5 * (sk.starts + sk.ends)  # on every axis
+        pts[:, 14:28] = sk.starts  # on every joint
+        sk_d = type(sk)(sk.starts.to(dtype), sk.ends.to(dtype), sk.frames.to(dtype))
+        full = surface_distance(body, sk_d, pts.to(dtype))  # (B, N, J), the reference
+        j = nearest_surface(body, sk_d, pts.to(dtype))
+        chosen = full.gather(-1, j[..., None])[..., 0]
+        tol = 1e-12 if dtype == torch.float64 else 2e-6
+        assert torch.all(chosen <= full.amin(-1) + tol)

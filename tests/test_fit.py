@@ -46,11 +46,13 @@ def test_rows_fit_together_as_alone(walk):
     start = poses[:1].repeat(2, 1).clone()
     start[:, 0] += 0.03
     start[:, 10] += 0.1
-    config = FitConfig(max_iterations=40)
+    # float64, so that the only difference between batched and alone is rounding (float32 rounding
+    # differs with the padding and grows over the steps; a leak between rows would not be this small)
+    config = FitConfig(max_iterations=40, dtype=torch.float64)
     both = fit(body, start, targets, config)
     for b in range(2):
         alone = fit(body, start[b:b + 1], make_targets([hulls[b]]), config)
-        assert torch.allclose(alone.poses[0], both.poses[b], atol=2e-4)
+        assert torch.allclose(alone.poses[0], both.poses[b], atol=1e-8)
         assert alone.iterations[0] == both.iterations[b]
 
 

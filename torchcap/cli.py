@@ -236,8 +236,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
     with out.open("w") as handle:  # rows are written as frames finish: an error later loses nothing
         handle.write(",".join(["frame"] + parameter_names()) + "\n")
 
-        def write(t, poses):
-            handle.write(",".join([str(frames[t])] + [f"{v:.9g}" for v in poses[0].tolist()]) + "\n")
+        def write(t, fitted, _ms):
+            handle.write(",".join([str(frames[t])] + [f"{v:.9g}" for v in fitted.poses[0].tolist()]) + "\n")
             handle.flush()
             if not args.quiet:
                 print(f"frame {frames[t]}: fitted", flush=True)
@@ -294,46 +294,116 @@ def _add_bench(sub) -> None:
     p.set_defaults(func=cmd_bench)
 
 
+# --- sweep and report -------------------------------------------------------------------------
+
+
+def _print_summary(table) -> None:
+    from torchcap.sweep import summary_table
+
+    summary = summary_table(table)
+    if summary.empty:
+        print("no results")
+        return
+    shown = summary[["motion", "rig", "voxel_mm", "objective", "frames", "mean", "std", "min", "max", "paper_mean",
+                     "volume_ratio", "iterations", "fit_ms"]].rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
+    print("posture error (mm) per configuration; 'paper' is the published mean where the paper ran it")
+    print(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}", na_rep="-"))
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from torchcap.report import write_report
+    from torchcap.sweep import Store, load_config, plan, run
+
+    config = load_config(args.config)
+    store = Store(args.out, config)
+    store.open()
+    done = store.done()
+    tasks = plan(config, done)
+    rows = sum(len(t.groups) * len(t.objectives) for t in tasks)
+    print(f"sweep {args.config}: {len(config.motions)} motion(s) x {len(config.rigs)} rig(s) x {len(config.voxel_mm)} "
+          f"voxel size(s) x {len(config.objectives)} objective(s); {len(done)} finished, {rows} to run in "
+          f"{len(tasks)} batch(es); results in {args.out}", flush=True)
+    start = time.perf_counter()
+    try:
+        table = run(config, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
+    except KeyboardInterrupt:
+        print(f"torchcap: interrupted; finished groups and the last frame of the batch in progress are kept in "
+              f"{args.out}; rerun the same command to resume", file=sys.stderr)
+        return 130
+    print(f"sweep done in {time.perf_counter() - start:.1f} s")
+    _print_summary(table)
+    if not args.no_report:
+        t0 = time.perf_counter()
+        path = write_report(args.out)
+        print(f"wrote {path} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def _add_sweep(sub) -> None:
+    p = sub.add_parser("sweep", help="run the cross product of a sweep config (TOML); resumable; writes a report")
+    p.add_argument("config", help="sweep config TOML (see torchcap.sweep)")
+    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (needs torchcap[dask])")
+    where.add_argument("--workers", type=_positive_size, help="start a local Dask cluster with N worker processes")
+    p.add_argument("--no-report", action="store_true", help="do not write report.md at the end")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_sweep)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from torchcap.report import write_report
+
+    path = write_report(args.dir)
+    print(f"wrote {path}")
+    return 0
+
+
 # --- demo ---------------------------------------------------------------------------------
 
 
+DEMO_CONFIG = """title = "torchcap demo: walk, five cameras (P1+top), 50 mm voxels"
+motions = ["walk"]
+rigs = ["P1+top"]
+voxel_mm = [50]
+
+[fit]
+objective = ["paper", "improved"]
+"""
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Walk, P1+top, 50 mm: render, carve, capture with both objectives, compare with the paper's Table 1."""
-    from torchcap.body import SimpleDummy
-    from torchcap.cameras import RigBatch
-    from torchcap.carve import carve
-    from torchcap.fit import FitConfig, capture, make_targets
-    from torchcap.grid import VoxelGrid
-    from torchcap.io import write_poses
-    from torchcap.metrics import posture_error, summary
+    """Walk, P1+top, 50 mm, both objectives: a sweep and its report, compared with the paper's Table 1."""
+    from torchcap.paper import TABLE1
+    from torchcap.report import write_report
+    from torchcap.sweep import load_config, run, summary_table
 
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / "demo.toml"
+    config_path.write_text(DEMO_CONFIG if args.frames is None else DEMO_CONFIG.replace(
+        "voxel_mm = [50]", f"voxel_mm = [50]\nframes = {json.dumps(args.frames)}"))
     start = time.perf_counter()
-    poses, rigs, true_volume, sil = _render_layout(argparse.Namespace(motion="walk", rig="P1+top", out=str(out), size=[512, 512],
-                                                         frames=None), keep=True)
-    body = SimpleDummy()
-    rig = rigs[0]
-    batch = RigBatch.stack(rigs)
-    hulls = carve(sil, batch, [VoxelGrid.from_bounds(voxel_size=0.05)])
-    ratio = torch.tensor([h.volume_m3 for h in hulls], dtype=torch.float64) / true_volume
-    print(f"carved 42 frames at 50 mm: volume ratio mean {ratio.mean():.3f} (min {ratio.min():.3f}, max {ratio.max():.3f})")
-    print(f"{'':24} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
-    print(f"{'paper (Table 1)':24} {10.259:7.2f} {1.721:6.2f} {7.160:6.2f} {15.300:6.2f}")
-    for objective in ("paper", "improved"):
-        frames = (make_targets([h], sil[f:f + 1], rig.batch(), [0]) if objective == "improved" else make_targets([h])
-                  for f, h in enumerate(hulls))
-        result = capture(body, frames, 0.0, FitConfig(objective=objective))
-        s = summary(posture_error(body, poses, result.poses[:, 0]))
-        print(f"{'torchcap, ' + objective:24} {s['mean']:7.2f} {s['std']:6.2f} {s['min']:6.2f} {s['max']:6.2f}   "
-              f"({sum(result.fit_ms) / 1000:.1f} s fit)", flush=True)
-        write_poses(result.poses[:, 0], out / f"fitted_{objective}.csv")
-    print(f"demo done in {time.perf_counter() - start:.0f} s; files in {out}/")
+    table = run(load_config(config_path), out, progress=not args.quiet)
+    summary = summary_table(table)
+    paper = TABLE1[("walk", "P1+top", 50)]
+    print(f"walk, P1+top, 50 mm, {table['frame'].nunique()} frames: volume ratio mean {table['volume_ratio'].mean():.3f}")
+    print(f"{'':28} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
+    print(f"{'paper (Table 1, 42 frames)':28} {paper['mean']:7.2f} {paper['std']:6.2f} {paper['min']:6.2f} {paper['max']:6.2f}")
+    for _, row in summary.iterrows():
+        print(f"{'torchcap, ' + row['objective']:28} {row['mean']:7.2f} {row['std']:6.2f} {row['min']:6.2f} "
+              f"{row['max']:6.2f}   ({row['fit_ms']:.0f} ms fit per frame)")
+    path = write_report(out)
+    print(f"demo done in {time.perf_counter() - start:.0f} s; report {path} "
+          f"(rerun: torchcap sweep {config_path} --out {out})")
     return 0
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job on the paper's set-up (walk, P1+top)")
+    p = sub.add_parser("demo", help="the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)")
     p.add_argument("--out", default="torchcap-demo")
+    p.add_argument("--frames", help="a frame range a:b of the walk for a quick look (the paper's row needs all 42)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
 
 
@@ -364,6 +434,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_carve(sub)
     _add_capture(sub)
     _add_bench(sub)
+    _add_sweep(sub)
+    p = sub.add_parser("report", help="write DIR/report.md and its figures from a sweep folder")
+    p.add_argument("dir", help="a sweep's --out folder")
+    p.set_defaults(func=cmd_report)
     _add_demo(sub)
     return parser
 

@@ -137,3 +137,25 @@ def axis_distance(skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
 def inside_count(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
     """``(B, N)`` number of solids containing each point (sdf <= 0)."""
     return (segment_sdf(body, skeleton, points) <= 0).sum(-1)
+
+
+@torch.no_grad()
+def nearest_surface(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor) -> torch.Tensor:
+    """Index ``(B, N)`` of the segment whose surface is closest to each point (no gradient).
+
+    The fast path of ``surface_distance(...).argmin(-1)`` (the fit's reassignment at
+    every step): the same exact distances written with ``hypot`` and ``maximum``
+    instead of stacked norms. Tested against :func:`surface_distance`.
+    """
+    local = to_local(points, skeleton)  # (B, N, J, 3)
+    x, y, z = local.unbind(-1)
+    dtype = points.dtype
+    radii, lengths = body.radii.to(dtype), body.lengths.to(dtype)
+    half_depth, half_width, corner = body.trunk
+    qx = x[..., 0].abs() - (half_depth - corner)
+    qy = y[..., 0].abs() - (half_width - corner)
+    trunk = torch.hypot(qx.clamp(min=0), qy.clamp(min=0)) + torch.maximum(qx, qy).clamp(max=0) - corner
+    section = torch.cat([trunk[..., None], torch.hypot(x[..., 1:], y[..., 1:]) - radii[1:]], -1)  # (B, N, J)
+    wz = (z - 0.5 * lengths).abs() - 0.5 * lengths
+    sdf = torch.maximum(section, wz).clamp(max=0) + torch.hypot(section.clamp(min=0), wz.clamp(min=0))
+    return sdf.abs().argmin(-1)

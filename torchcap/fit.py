@@ -39,7 +39,7 @@ import torch
 
 from torchcap.body import SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project
-from torchcap.distances import axis_distance, cylinder_sdf, safe_norm, segment_sdf, trunk_sdf
+from torchcap.distances import axis_distance, cylinder_sdf, nearest_surface, safe_norm, to_local, trunk_sdf
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
 
@@ -233,10 +233,9 @@ class Objective:
         sk = self.body(poses)
         with torch.no_grad():
             if surfaces:
-                dist = segment_sdf(self.body, _detached(sk), self.points).abs()  # (B, N, J)
+                j = nearest_surface(self.body, _detached(sk), self.points)  # reassigned at every call
             else:
-                dist = (axis_distance(_detached(sk), self.points) - self.radii).abs()
-            j = dist.argmin(-1)  # assignment, reassigned at every call
+                j = (axis_distance(_detached(sk), self.points) - self.radii).abs().argmin(-1)
         if surfaces:
             d = assigned_sdf(self.body, sk, self.points, j).abs()
         else:
@@ -250,7 +249,7 @@ class Objective:
             return ((self.weights[j] * d * d) * self.valid).sum(-1) / self.count
         sk = self.body(poses)
         with torch.no_grad():
-            j = segment_sdf(self.body, _detached(sk), self.points).abs().argmin(-1)
+            j = nearest_surface(self.body, _detached(sk), self.points)
         s = assigned_sdf(self.body, sk, self.points, j)
         tau = self.config.huber_m
         outside = s > tau
@@ -292,8 +291,8 @@ def _gather_segment(x: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
 def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
     """Signed distance ``(B, N)`` of each point to one given segment ``j`` ``(B, N)`` (equal to
     ``segment_sdf(...).gather(-1, j)``, computed for that segment only)."""
-    frames, starts = _gather_segment(sk.frames, j), _gather_segment(sk.starts, j)  # (B, N, 3, 3), (B, N, 3)
-    local = (frames * (points - starts)[..., :, None]).sum(-2)  # R^T (p - s): (B, N, 3)
+    local = to_local(points, sk)  # (B, N, J, 3): one matrix product, cheaper to differentiate than a gather of frames
+    local = local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0]  # (B, N, 3)
     dtype = points.dtype
     limb = cylinder_sdf(local, body.radii.to(dtype)[j], body.lengths.to(dtype)[j])
     trunk = trunk_sdf(local, body)
@@ -420,17 +419,19 @@ class CaptureResult:
     fit_ms: list[float] = field(default_factory=list)  # (T,) wall time of each frame's batched fit
 
 
-def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitConfig(), progress=None) -> CaptureResult:
+def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitConfig(), progress=None,
+            previous: torch.Tensor | None = None) -> CaptureResult:
     """Track a sequence: ``frames`` yields the :class:`FitTargets` of frames 0, 1, ... (rows aligned).
 
     Args:
         frames: an iterable of per-frame targets (built from that frame's hulls and silhouettes only).
         heading: the subject's initial heading (radians), the one prior the paper allows.
-        progress: optional callable ``(frame_index, poses (B, 32)) -> None`` run after each frame
-            (the command line writes each frame's result as soon as it exists).
+        progress: optional callable ``(frame_index, result: FitResult, fit_ms) -> None`` run after each
+            frame (the command line writes each frame's result as soon as it exists).
+        previous: ``(B, 32)`` fitted postures of the frame before the first one yielded, to continue an
+            interrupted capture; None starts from the standing posture (frame 0).
     """
     poses, starts, Ds, its, ms = [], [], [], [], []
-    previous = None
     for t, targets in enumerate(frames):
         start = initial_posture(body, targets, heading) if previous is None else previous
         t0 = time.perf_counter()
@@ -442,5 +443,7 @@ def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitCo
         its.append(result.iterations)
         previous = result.poses
         if progress is not None:
-            progress(t, result.poses)
+            progress(t, result, ms[-1])
+    if not poses:
+        raise TorchcapError("capture got no frames")
     return CaptureResult(torch.stack(poses), torch.stack(starts), torch.stack(Ds), torch.stack(its), ms)

@@ -206,3 +206,13 @@ def motion(name: str, body: SimpleDummy | None = None) -> torch.Tensor:
     if name not in MOTIONS:
         raise TorchcapError(f"unknown motion {name!r}; choose from {', '.join(MOTIONS)}")
     return MOTIONS[name](body or SimpleDummy())
+
+
+def initial_heading(name: str, frame: int = 0) -> float:
+    """The subject's facing direction (rad) at ``frame`` of a built-in motion.
+
+    This is the one piece of prior knowledge a capture may use ("almost the same
+    global orientation", section 3.5): it starts the fit of the first frame and
+    nothing else.
+    """
+    return float(motion(name)[frame, 3])

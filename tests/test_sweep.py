@@ -1,0 +1,264 @@
+"""Sweeps: config validation, results and their columns, determinism, resume after a kill, Dask, reports."""
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from PIL import Image
+
+from torchcap.body import SEGMENT_NAMES, parameter_names
+from torchcap.calibration import write_calibration
+from torchcap.cli import main
+from torchcap.errors import TorchcapError
+from torchcap.report import write_report
+from torchcap.rigs import preset
+from torchcap.sweep import RESULT_COLUMNS, Store, load_config, parse_config, plan, run
+
+SMALL = """
+title = "small"
+motions = ["walk"]
+rigs = ["P1+top", "P1"]
+voxel_mm = [50]
+frames = "0:3"
+[fit]
+objective = ["paper", "improved"]
+max_iterations = 40
+max_iterations_first = 120
+"""
+NUMBERS = ["volume_ratio", "posture_error_mm", "objective_D", "iterations", "inner_voxels", "boundary_voxels",
+           "hull_volume_m3", "true_volume_m3"]
+
+
+def write(tmp_path, text, name="sweep.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """The small sweep, run once into a folder."""
+    d = tmp_path_factory.mktemp("small")
+    config = write(d, SMALL)
+    table = run(config, d / "out")
+    return config, d / "out", table
+
+
+def test_results_columns_and_rows(small):
+    config, out, table = small
+    results = pd.read_csv(out / "results.csv")
+    assert list(results.columns) == RESULT_COLUMNS
+    assert len(results) == 2 * 2 * 3  # rigs x objectives x frames
+    assert set(results["rig"]) == {"P1+top", "P1"}
+    assert dict(zip(results["rig"], results["n_cameras"])) == {"P1+top": 5, "P1": 4}
+    assert set(results["objective"]) == {"paper", "improved"}
+    assert (results["volume_ratio"] > 1).all()  # a visual hull is never smaller than the body
+    assert (results["posture_error_mm"] > 0).all() and (results["iterations"] > 0).all()
+    parts = pd.read_csv(out / "parts.csv")
+    assert list(parts.columns[-14:]) == list(SEGMENT_NAMES) and len(parts) == len(results)
+    poses = pd.read_csv(out / "poses.csv")
+    assert list(poses.columns[-32:]) == parameter_names()
+    # the API returns the same numbers as the files
+    assert np.allclose(table["posture_error_mm"].to_numpy(), results["posture_error_mm"].to_numpy(), rtol=1e-9)
+
+
+def test_same_config_same_numbers(small, tmp_path):
+    config, out, _ = small
+    again = run(config)  # in memory, no folder
+    before = pd.read_csv(out / "results.csv")
+    assert (again[NUMBERS].to_numpy() == before[NUMBERS].to_numpy()).all() or np.allclose(
+        again[NUMBERS].to_numpy(float), before[NUMBERS].to_numpy(float), rtol=1e-9, atol=0)
+
+
+def test_rerun_skips_finished_work(small, capsys):
+    config, out, _ = small
+    before = (out / "results.csv").read_text()
+    assert plan(load_config(config), Store(out, load_config(config)).done()) == []
+    assert main(["sweep", str(config), "--out", str(out), "--quiet", "--no-report"]) == 0
+    text = capsys.readouterr().out
+    assert "4 finished, 0 to run" in text
+    assert (out / "results.csv").read_text() == before
+
+
+def test_calibration_file_rig_equals_preset(tmp_path):
+    write_calibration(preset("P1"), tmp_path / "p1.toml")
+    config = write(tmp_path, SMALL.replace('["P1+top", "P1"]', '["P1", "p1.toml"]').replace(
+        '["paper", "improved"]', '"paper"'))
+    table = run(config)
+    assert set(table["rig"]) == {"P1", "p1.toml"}  # the rig as written in the config
+    a, b = (table[table["rig"] == r].reset_index() for r in ("P1", "p1.toml"))
+    assert (b["n_cameras"] == 4).all()
+    # the file stores Rodrigues vectors: R differs from the preset's by rounding, which flips the few
+    # lattice vertices that project exactly onto pixel edges, so the hulls agree closely, not bit for bit
+    assert np.allclose(a["hull_volume_m3"], b["hull_volume_m3"], rtol=0.01)
+    assert np.allclose(a["posture_error_mm"], b["posture_error_mm"], atol=3.0)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: "colour = 3\n" + s, "unknown key 'colour'"),
+    (lambda s: s.replace("max_iterations = 40", "max_iteratons = 40"), "unknown key 'fit.max_iteratons'"),
+    (lambda s: s.replace('voxel_mm = [50]', 'voxel_mm = [50, -3]'), "key 'voxel_mm'"),
+    (lambda s: s.replace('voxel_mm = [50]', 'voxel_mm = []'), "key 'voxel_mm'"),
+    (lambda s: s.replace('voxel_mm = [50]', 'voxel_mm = [0.2]'), "key 'voxel_mm'"),
+    (lambda s: s.replace('["walk"]', '["walz"]'), "key 'motions'"),
+    (lambda s: s.replace('"P1"]', '"P9"]'), "key 'rigs'"),
+    (lambda s: s.replace('"P1"]', '"missing/cams.toml"]'), "key 'rigs'"),
+    (lambda s: s.replace('["paper", "improved"]', '["best"]'), "key 'fit.objective'"),
+    (lambda s: s.replace("max_iterations = 40", "max_iterations = 4.5"), "key 'fit.max_iterations'"),
+    (lambda s: s.replace("max_iterations = 40", "rel_tol = -1"), "rel_tol"),
+    (lambda s: s.replace('frames = "0:3"', 'frames = 3'), "key 'frames'"),
+    (lambda s: s.replace('title = "small"', 'body = "mesh"'), "key 'body'"),
+    (lambda s: 'bounds = [0, 0, 0, 1, 1]\n' + s, "key 'bounds'"),
+    (lambda s: s.replace("[fit]", "[run]\nrows_per_task = -1\n[fit]"), "key 'run.rows_per_task'"),
+    (lambda s: s.replace('motions = ["walk"]', ""), "missing key 'motions'"),
+    (lambda s: s.replace("[fit]", "[fit"), "not valid TOML"),
+])
+def test_bad_config_names_the_key(tmp_path, capsys, edit, message):
+    config = write(tmp_path, edit(SMALL))
+    with pytest.raises(TorchcapError, match=message.replace("[", r"\[")):
+        load_config(config)
+    assert main(["sweep", str(config), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_other_settings_in_the_same_folder_are_refused(small, tmp_path, capsys):
+    config, out, _ = small
+    other = write(tmp_path, SMALL.replace("max_iterations = 40", "max_iterations = 41"))
+    assert main(["sweep", str(other), "--out", str(out), "--quiet"]) == 2
+    assert "different settings (fit)" in capsys.readouterr().err
+
+
+def test_missing_config_and_report_folder(tmp_path, capsys):
+    assert main(["sweep", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["report", str(tmp_path)]) == 2
+    assert "not a sweep folder" in capsys.readouterr().err
+
+
+def test_plan_batches_rows_of_a_motion():
+    config = parse_config({"motions": ["walk", "run"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35],
+                           "fit": {"objective": ["paper", "improved"]}})
+    tasks = plan(config)
+    assert [(t.motion, len(t.groups), t.objectives) for t in tasks] == [
+        ("walk", 4, ("paper", "improved")), ("run", 4, ("paper", "improved"))]
+    done = {("walk", "P1", 50.0, "paper")}
+    assert [(t.motion, len(t.groups), t.objectives) for t in plan(config, done)] == [
+        ("walk", 3, ("paper",)), ("walk", 4, ("improved",)), ("run", 4, ("paper", "improved"))]
+    one = parse_config({"motions": ["walk"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35], "run": {"rows_per_task": 3}})
+    assert [len(t.groups) for t in plan(one)] == [3, 1]
+
+
+RESUME = """
+motions = ["walk", "gymnastics"]
+rigs = ["P1+top"]
+voxel_mm = [50]
+frames = "0:9"
+[fit]
+max_iterations = 40
+max_iterations_first = 120
+"""
+
+
+def test_killed_sweep_resumes_and_loses_nothing(tmp_path):
+    config = write(tmp_path, RESUME)
+    out = tmp_path / "out"
+    exe = Path(sys.executable).with_name("torchcap")
+    proc = subprocess.Popen([str(exe), "sweep", str(config), "--out", str(out), "--quiet", "--no-report"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # kill once the walk is written and the gymnastics batch has a checkpoint (mid-task)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        written = list((out / "groups").glob("walk-*.csv")) if (out / "groups").is_dir() else []
+        mid = list((out / "checkpoints").glob("gymnastics-*.pt")) if (out / "checkpoints").is_dir() else []
+        if written and mid:
+            break
+        time.sleep(0.01)
+    assert proc.poll() is None, "the sweep finished before it could be interrupted"
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    partial = pd.read_csv(out / "results.csv")
+    assert set(partial["motion"]) == {"walk"} and len(partial) == 9
+    # rerun the same command: the walk is skipped, gymnastics continues from its checkpoint
+    result = subprocess.run([str(exe), "sweep", str(config), "--out", str(out), "--quiet", "--no-report"],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "1 finished, 1 to run" in result.stdout
+    resumed = pd.read_csv(out / "results.csv")
+    fresh = run(config)  # uninterrupted, in memory
+    assert len(resumed) == len(fresh) == 18
+    assert (resumed[NUMBERS].to_numpy() == fresh[NUMBERS].to_numpy()).all()
+    assert not list((out / "checkpoints").glob("*.pt"))
+
+
+def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    config = write(tmp_path, SMALL.replace("[fit]", "[run]\nrows_per_task = 1\n[fit]"))
+    single = run(config, tmp_path / "single")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        spread = run(config, tmp_path / "dask", scheduler=cluster.scheduler_address)
+    assert len(spread) == len(single) == 12
+    assert (spread[NUMBERS].to_numpy() == single[NUMBERS].to_numpy()).all()
+    a, b = (pd.read_csv(tmp_path / d / "poses.csv") for d in ("single", "dask"))
+    assert a.equals(b)
+
+
+def test_report_has_tables_curves_and_overlays(small):
+    _, out, table = small
+    path = write_report(out)
+    text = path.read_text()
+    for heading in ("## walk", "### walk, objective `paper`", "### walk, objective `improved`", "## Objectives compared",
+                    "## Times", "| Standard deviation |", "| Variance |"):
+        assert heading in text
+    # 3 frames only: the paper's whole-sequence statistics are not set beside ours
+    assert "(10.26)" not in text and "No configuration of this sweep matches" in text
+    for name in ("volume-walk.png", "error-walk-paper.png", "D-walk-improved.png", "parts-walk-paper.png",
+                 "overlay-walk-improved.png"):
+        assert f"]({name})" in text
+        with Image.open(out / name) as img:
+            assert img.format == "PNG" and img.size[0] > 300
+    paper = table[table["objective"] == "paper"]
+    means = [paper.loc[paper["rig"] == r, "posture_error_mm"].mean() for r in ("P1+top", "P1")]
+    assert f"| Mean | {means[0]:.2f} | {means[1]:.2f} |" in text
+
+
+def test_report_statistics_and_paper_values_on_a_hand_made_table(tmp_path):
+    """Known per-frame errors 1..42 for walk, P1+top, 50 mm: the paper's form and Table 1 beside it."""
+    out = tmp_path / "hand"
+    config = parse_config({"motions": ["walk"], "rigs": ["P1+top"], "voxel_mm": [50]})
+    store = Store(out, config)
+    store.open()
+    n = 42
+    frame = np.arange(n)
+    table = pd.DataFrame({"motion": "walk", "rig": "P1+top", "n_cameras": 5, "voxel_mm": 50.0, "objective": "paper",
+                          "frame": frame, "volume_ratio": 1.2, "posture_error_mm": frame + 1.0, "objective_D": 0.5,
+                          "iterations": 50, "inner_voxels": 200, "boundary_voxels": 900, "hull_volume_m3": 0.072,
+                          "true_volume_m3": 0.06, "render_ms": 40.0, "carve_ms": 4.0, "fit_ms": 100.0})
+    for name in SEGMENT_NAMES:
+        table[name] = 10.0
+    from torchcap.motions import motion
+
+    truth = motion("walk").numpy()
+    for k, name in enumerate(parameter_names()):
+        table[name] = truth[:, k]
+    store.save(plan(config)[0], "paper", table)
+    text = write_report(out).read_text()
+    # mean of 1..42 = 21.5, population variance (n^2 - 1) / 12 = 146.9167, std 12.1209
+    assert "| Mean | 21.50 (10.26) |" in text
+    assert "| Variance | 146.92 (2.96) |" in text
+    assert "| Standard deviation | 12.12 (1.72) |" in text
+    assert "| Minimum | 1.00 (7.16) |" in text and "| Maximum | 42.00 (15.30) |" in text
+    assert "11.24 mm worse than the paper's mean" in text
+    assert "paper (Table 2), P1+top, 50 mm" in text
+
+
+def test_demo_writes_a_report(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--frames", "0:2", "--quiet"]) == 0
+    text = capsys.readouterr().out
+    assert "paper (Table 1, 42 frames)" in text and "torchcap, improved" in text
+    assert (out / "report.md").is_file() and (out / "results.csv").is_file()

@@ -1,0 +1,68 @@
+"""The paper's published figures (Bottino and Laurentini), for side-by-side reports.
+
+Keys are ``(motion, rig, voxel_mm)`` with our motion and rig names; values are the
+Table 1 / Table 3 statistics of the per-frame posture error in mm. The paper's
+"five cameras" are P1 plus the overhead camera (``P1+top``), its "four cameras" P1.
+"""
+
+from __future__ import annotations
+
+STATS = ("mean", "std", "variance", "min", "max")
+
+
+def _table(columns: dict, rows: dict) -> dict:
+    return {key: {stat: rows[stat][i] for stat in STATS} for i, key in enumerate(columns)}
+
+
+#: Table 1: the walk (42 frames), five and four cameras, 50, 35 and 20 mm voxels.
+TABLE1 = _table(
+    [("walk", "P1+top", 50), ("walk", "P1+top", 35), ("walk", "P1+top", 20),
+     ("walk", "P1", 50), ("walk", "P1", 35), ("walk", "P1", 20)],
+    {"mean": (10.259, 11.910, 11.900, 14.492, 15.944, 15.717),
+     "std": (1.721, 2.673, 1.715, 2.747, 3.498, 3.447),
+     "variance": (2.965, 7.147, 2.942, 7.550, 12.236, 11.883),
+     "min": (7.160, 7.896, 9.070, 9.921, 9.982, 10.184),
+     "max": (15.300, 20.761, 16.812, 21.023, 25.567, 23.637)},
+)
+
+#: Table 3: the run (32 frames) and the gymnastics (40 frames), five cameras.
+TABLE3 = _table(
+    [("run", "P1+top", 50), ("run", "P1+top", 35), ("run", "P1+top", 20),
+     ("gymnastics", "P1+top", 50), ("gymnastics", "P1+top", 35), ("gymnastics", "P1+top", 20)],
+    {"mean": (13.578, 12.953, 12.511, 14.310, 12.425, 11.280),
+     "std": (2.682, 2.529, 2.270, 5.219, 5.857, 7.433),
+     "variance": (7.193, 6.400, 5.157, 27.244, 34.308, 55.253),
+     "min": (8.252, 8.211, 7.870, 2.955, 4.280, 3.401),
+     "max": (18.613, 18.027, 16.790, 23.774, 23.083, 23.718)},
+)
+
+#: Table 2: mean error per body part (mm), walk, five cameras, 50 mm voxels (our segment names).
+TABLE2 = {
+    "neck": 11.27, "breast": 7.86, "right shoulder": 8.09, "right pelvis": 8.70, "left shoulder": 8.62,
+    "left pelvis": 8.44, "right upper arm": 9.16, "right thigh": 8.12, "left upper arm": 9.43,
+    "left thigh": 8.61, "right forearm": 12.91, "right shank": 10.22, "left forearm": 13.70, "left shank": 10.42,
+}
+
+#: Where each published figure comes from, for captions.
+SOURCES = {**{k: "Table 1" for k in TABLE1}, **{k: "Table 3" for k in TABLE3}}
+
+#: What the paper reports about the arrangements (Fig. 11 gives D curves without units, so no numbers).
+ARRANGEMENTS = (
+    "three cameras in the plane: no satisfactory positioning; arm errors above 10 cm in many frames",
+    "a fourth camera in the plane improves accuracy markedly, the overhead camera (top) again",
+    "several four-camera arrangements give similar accuracy provided no two optical axes are close (P3 is worse)",
+    "accuracy is better when the optical axes converge at the gait-cycle centre (hence ORT)",
+)
+
+
+def published(motion: str, rig: str, voxel_mm: float, body: str = "simple") -> dict | None:
+    """The paper's statistics for a configuration, or None when the paper has no such experiment."""
+    if body != "simple":
+        return None
+    key = (motion, rig, int(voxel_mm)) if float(voxel_mm).is_integer() else None
+    return TABLE1.get(key) or TABLE3.get(key)
+
+
+def published_parts(motion: str, rig: str, voxel_mm: float, body: str = "simple") -> dict | None:
+    """Table 2's per-part means when the configuration is the one it reports (walk, P1+top, 50 mm)."""
+    return TABLE2 if (body, motion, rig, float(voxel_mm)) == ("simple", "walk", "P1+top", 50.0) else None

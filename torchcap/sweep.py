@@ -1,0 +1,689 @@
+"""Sweeps: the cross product of a TOML config, carved and fitted in batches, resumable.
+
+A config (all keys but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
+
+    title = "Table 1"                 # report title
+    notes = "..."                     # markdown added to the report (discussion)
+    body = "simple"
+    motions = ["walk"]                # built-in motions
+    rigs = ["P1", "P1+top"]           # presets joined by '+', or paths to calibration TOML files
+    voxel_mm = [50, 35, 20]
+    bounds = [-2, -2, 0, 2, 2, 2.2]   # carving bounds, metres (default: the 4 m x 4 m active area)
+    image_size = [512, 512]           # width, height of the presets' cameras
+    frames = "0:42"                   # a frame range of every motion (default: all frames)
+
+    [fit]                             # FitConfig fields; objective may be a list
+    objective = ["paper", "improved"]
+
+    [run]
+    rows_per_task = 0                 # (rig, voxel) rows per batch; 0: all rows of a motion
+
+Work is planned as *tasks*: one motion, a batch of (rig, voxel) groups (all of
+the motion's by default) and the objectives still to run for them. A task
+renders each rig once, carves every (rig, voxel) group, then fits every row of
+an objective together, frame by frame. When an objective of a task finishes,
+its rows are written atomically to ``DIR/groups/``; ``results.csv``,
+``parts.csv`` and ``poses.csv`` are rebuilt from those files. A task in
+progress also keeps a per-frame checkpoint in ``DIR/checkpoints/``, so an
+interrupted sweep, rerun with the same command, skips what is done and
+continues the task from its last finished frame.
+
+Determinism: a row's numbers depend on the rows it is batched with (float32
+rounding differs with padding), so the plan is a pure function of the config
+and of what is already done, and the same tasks run on one process or on Dask
+workers. The same config gives the same numbers, bit for bit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import pandas as pd
+import torch
+
+from torchcap.body import SEGMENT_NAMES, parameter_names
+from torchcap.errors import TorchcapError
+from torchcap.fit import OBJECTIVES, FitConfig
+
+BODIES = ("simple",)
+
+#: Columns of results.csv, in order (``objective`` names the fitting objective).
+RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame", "volume_ratio", "posture_error_mm",
+                  "objective_D", "iterations", "inner_voxels", "boundary_voxels", "hull_volume_m3", "true_volume_m3",
+                  "render_ms", "carve_ms", "fit_ms"]
+_FIT_FIELDS = {f.name: f for f in fields(FitConfig) if f.name not in ("dtype", "objective")}
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A validated sweep; build it with :func:`load_config` or :func:`parse_config`."""
+
+    motions: tuple[str, ...]
+    rigs: tuple[str, ...]
+    voxel_mm: tuple[float, ...]
+    body: str = "simple"
+    bounds: tuple[float, ...] | None = None
+    image_size: tuple[int, int] = (512, 512)
+    frames: str | None = None
+    objectives: tuple[str, ...] = ("paper",)
+    fit: dict = field(default_factory=dict)
+    """FitConfig options other than the objective."""
+    rows_per_task: int = 0
+    title: str = ""
+    notes: str = ""
+    base: str = "."
+    """Folder that relative rig paths are resolved against (the config file's)."""
+
+    def fit_config(self, objective: str) -> FitConfig:
+        values = dict(self.fit)
+        if "weights" in values:
+            values["weights"] = tuple(values["weights"])
+        return FitConfig(objective=objective, **values)
+
+    @property
+    def carve_bounds(self) -> tuple[float, ...]:
+        from torchcap.rigs import STUDIO_BOUNDS
+
+        return STUDIO_BOUNDS if self.bounds is None else self.bounds
+
+    def settings(self) -> dict:
+        """Everything that changes a row's numbers except the lists swept over (compared on resume)."""
+        return {"body": self.body, "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+                "frames": self.frames, "fit": {k: self.fit[k] for k in sorted(self.fit)},
+                "rows_per_task": self.rows_per_task}
+
+    def to_toml(self) -> dict:
+        out = {"title": self.title, "body": self.body, "motions": list(self.motions), "rigs": list(self.rigs),
+               "voxel_mm": list(self.voxel_mm), "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+               "fit": {"objective": list(self.objectives), **self.fit}, "run": {"rows_per_task": self.rows_per_task},
+               "notes": self.notes, "base": self.base}
+        if self.frames is not None:
+            out["frames"] = self.frames
+        return out
+
+
+# --- config ---------------------------------------------------------------------------------------
+
+
+def load_config(path: str | Path) -> SweepConfig:
+    """Read and validate a sweep TOML file; every problem names the key."""
+    path = Path(path)
+    if not path.is_file():
+        raise TorchcapError(f"sweep config {path} not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise TorchcapError(f"sweep config {path} is not valid TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise TorchcapError(f"sweep config {path} is not a text file") from None
+    return parse_config(raw, base=path.resolve().parent, where=str(path))
+
+
+def _fail(where: str, key: str, message: str):
+    raise TorchcapError(f"{where}: key '{key}': {message}")
+
+
+def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: str | None = None) -> tuple:
+    value = raw[key]
+    key = label or key
+    if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        _fail(where, key, "must be a non-empty list")
+    out = []
+    for item in value:
+        ok = isinstance(item, kind) and not isinstance(item, bool)
+        if not ok or (check is not None and not check(item)):
+            _fail(where, key, f"{message}, got {item!r}")
+        out.append(item)
+    if len(set(out)) != len(out):
+        _fail(where, key, "lists a value twice")
+    return tuple(out)
+
+
+def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
+    """Validate a config given as a dict (the parsed TOML)."""
+    from torchcap.motions import MOTIONS
+
+    known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "fit", "run"}
+    for key in raw:
+        if key not in known:
+            raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
+    for key in ("motions", "rigs", "voxel_mm"):
+        if key not in raw:
+            raise TorchcapError(f"{where}: missing key '{key}'")
+    body = raw.get("body", "simple")
+    if body not in BODIES:
+        _fail(where, "body", f"must be one of {', '.join(BODIES)}, got {body!r}")
+    motions = _list(raw, "motions", where, str, lambda m: m in MOTIONS, f"must name built-in motions ({', '.join(MOTIONS)})")
+    rigs = _list(raw, "rigs", where, str, None, "must be rig names or calibration paths")
+    for spec in rigs:
+        _check_rig(spec, Path(base), where)
+    voxels = _list(raw, "voxel_mm", where, (int, float), lambda v: 1 <= v <= 500, "must be voxel sizes in mm (1 to 500)")
+    voxels = tuple(float(v) for v in voxels)
+    bounds = raw.get("bounds")
+    if bounds is not None:
+        if (not isinstance(bounds, list) or len(bounds) != 6
+                or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)):
+            _fail(where, "bounds", f"must be 6 numbers [x0, y0, z0, x1, y1, z1] in metres, got {bounds!r}")
+        bounds = tuple(float(b) for b in bounds)
+        if not all(bounds[i] < bounds[i + 3] for i in range(3)):
+            _fail(where, "bounds", f"needs x0 < x1, y0 < y1 and z0 < z1, got {list(bounds)}")
+    size = raw.get("image_size", [512, 512])
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192 for s in size)):
+        _fail(where, "image_size", f"must be [width, height] in pixels (16 to 8192), got {size!r}")
+    frames = raw.get("frames")
+    if frames is not None:
+        from torchcap.io import parse_frames
+
+        if not isinstance(frames, str):
+            _fail(where, "frames", f"must be a range string like \"0:10\", got {frames!r}")
+        try:
+            parse_frames(frames)
+        except TorchcapError as err:
+            _fail(where, "frames", str(err))
+    for key in ("title", "notes"):
+        if not isinstance(raw.get(key, ""), str):
+            _fail(where, key, "must be a string")
+    objectives, fit = _parse_fit(raw.get("fit", {}), where)
+    run = raw.get("run", {})
+    if not isinstance(run, dict):
+        _fail(where, "run", "must be a table")
+    for key in run:
+        if key != "rows_per_task":
+            raise TorchcapError(f"{where}: unknown key 'run.{key}' (known: rows_per_task)")
+    rows = run.get("rows_per_task", 0)
+    if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
+        _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
+    config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
+                         image_size=(size[0], size[1]), frames=frames, objectives=objectives, fit=fit,
+                         rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
+    _check_grids(config, where)
+    return config
+
+
+def _parse_fit(fit: dict, where: str) -> tuple[tuple[str, ...], dict]:
+    if not isinstance(fit, dict):
+        _fail(where, "fit", "must be a table")
+    options = {}
+    objectives = ("paper",)
+    for key, value in fit.items():
+        if key == "objective":
+            objectives = _list(fit, key, where, str, lambda o: o in OBJECTIVES, f"must be among {', '.join(OBJECTIVES)}",
+                               label="fit.objective")
+            continue
+        if key not in _FIT_FIELDS:
+            raise TorchcapError(f"{where}: unknown key 'fit.{key}' (known: objective, {', '.join(sorted(_FIT_FIELDS))})")
+        if key == "weights":
+            if not isinstance(value, list) or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value):
+                _fail(where, "fit.weights", f"must be 14 numbers, one per segment, got {value!r}")
+            value = [float(w) for w in value]
+        elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment"):
+            if not isinstance(value, int) or isinstance(value, bool):
+                _fail(where, f"fit.{key}", f"must be a whole number, got {value!r}")
+        elif not isinstance(value, (int, float)) or isinstance(value, bool):
+            _fail(where, f"fit.{key}", f"must be a number, got {value!r}")
+        else:
+            value = float(value)
+        options[key] = value
+    for objective in objectives:
+        try:
+            FitConfig(objective=objective, **{k: tuple(v) if k == "weights" else v for k, v in options.items()}).validate()
+        except TorchcapError as err:
+            raise TorchcapError(f"{where}: table 'fit': {err}") from None
+    return objectives, options
+
+
+def _is_path(spec: str) -> bool:
+    return spec.endswith(".toml") or "/" in spec or os.sep in spec
+
+
+def _rig_path(spec: str, base: Path) -> Path:
+    path = Path(spec).expanduser()
+    return path if path.is_absolute() else base / path
+
+
+def _check_rig(spec: str, base: Path, where: str) -> None:
+    from torchcap.io import first_rig
+    from torchcap.rigs import _parts
+
+    if _is_path(spec):
+        path = _rig_path(spec, base)
+        if not path.exists():
+            _fail(where, "rigs", f"calibration {spec!r} not found (looked for {path})")
+        try:
+            first_rig(path)
+        except TorchcapError as err:
+            _fail(where, "rigs", f"{spec!r}: {err}")
+    else:
+        try:
+            _parts(spec)
+        except TorchcapError as err:
+            _fail(where, "rigs", str(err))
+
+
+def _check_grids(config: SweepConfig, where: str) -> None:
+    from torchcap.grid import VoxelGrid
+
+    for v in config.voxel_mm:
+        try:
+            VoxelGrid.from_bounds(config.carve_bounds, v / 1000.0)
+        except TorchcapError as err:
+            _fail(where, "voxel_mm", f"{v:g} mm: {err}")
+
+
+# --- plan -------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Task:
+    """One batch: a motion, its (rig, voxel_mm) groups and the objectives to fit for them."""
+
+    motion: str
+    groups: tuple[tuple[str, float], ...]
+    objectives: tuple[str, ...]
+
+    def key(self, objective: str, config: SweepConfig) -> str:
+        """File stem of this task's output for one objective (stable across runs of the same config)."""
+        text = json.dumps([self.motion, objective, [list(g) for g in self.groups], config.settings()], sort_keys=True)
+        return f"{self.motion}-{objective}-{hashlib.sha1(text.encode()).hexdigest()[:12]}"
+
+
+def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
+    """The tasks still to run, given the ``(motion, rig, voxel_mm, objective)`` units already ``done``."""
+    done = done or set()
+    tasks = []
+    for motion in config.motions:
+        pending: dict[tuple, list[str]] = {}
+        for objective in config.objectives:
+            groups = tuple((r, v) for r in config.rigs for v in config.voxel_mm if (motion, r, v, objective) not in done)
+            if groups:
+                pending.setdefault(groups, []).append(objective)
+        for groups, objectives in pending.items():
+            size = config.rows_per_task or len(groups)
+            for i in range(0, len(groups), size):
+                tasks.append(Task(motion, groups[i:i + size], tuple(objectives)))
+    return tasks
+
+
+def frame_count(config: SweepConfig, motion_name: str) -> int:
+    return len(_frame_ids(config, _motion_length(motion_name)))
+
+
+def _motion_length(name: str) -> int:
+    from torchcap.body import SimpleDummy
+    from torchcap.motions import motion
+
+    return motion(name, SimpleDummy()).shape[0]
+
+
+def _frame_ids(config: SweepConfig, length: int) -> list[int]:
+    from torchcap.io import parse_frames
+
+    ids = list(range(length))
+    sel = parse_frames(config.frames)
+    return ids if sel is None else ids[sel]
+
+
+# --- one task --------------------------------------------------------------------------------------
+
+
+def _rigs_for(config: SweepConfig, spec: str, poses: torch.Tensor, frame_ids: list[int]):
+    from torchcap import rigs as presets
+    from torchcap.io import read_rigs
+
+    if _is_path(spec):
+        return read_rigs(_rig_path(spec, Path(config.base)), frame_ids)
+    return presets.preset_rigs(spec, poses, tuple(config.image_size))
+
+
+def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
+    """Per-rig ``(T, C_r, H_r, W_r)`` silhouettes to one ``(T, R, C, H, W)`` tensor (zero padded)."""
+    t = sils[0].shape[0]
+    c = max(s.shape[1] for s in sils)
+    h = max(s.shape[2] for s in sils)
+    w = max(s.shape[3] for s in sils)
+    out = torch.zeros(t, len(sils), c, h, w, dtype=torch.bool)
+    for r, s in enumerate(sils):
+        out[:, r, :s.shape[1], :s.shape[2], :s.shape[3]] = s
+    return out
+
+
+def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = None,
+             progress=None) -> dict[str, pd.DataFrame]:
+    """Render, carve and fit one task; returns one wide DataFrame per objective (keyed by the objective).
+
+    Args:
+        checkpoints: folder for per-frame checkpoints (resumes a task interrupted there).
+        progress: callable ``(frames_done_increment)`` after each fitted frame.
+    """
+    from torchcap.body import SimpleDummy
+    from torchcap.cameras import RigBatch
+    from torchcap.carve import carve
+    from torchcap.grid import VoxelGrid
+    from torchcap.metrics import part_errors, posture_error
+    from torchcap.motions import motion
+    from torchcap.silhouettes import render
+    from torchcap.volume import union_volume
+
+    body = SimpleDummy()
+    all_poses = motion(task.motion, body)
+    frame_ids = _frame_ids(config, all_poses.shape[0])
+    if not frame_ids:
+        raise TorchcapError(f"frames {config.frames!r} selects no frame of {task.motion} ({all_poses.shape[0]} frames)")
+    poses = all_poses[frame_ids]
+    n_frames = len(frame_ids)
+    rig_names = list(dict.fromkeys(r for r, _ in task.groups))
+    rigs, sils, render_ms = {}, [], {}
+    for spec in rig_names:
+        rigs[spec] = _rigs_for(config, spec, poses, frame_ids)
+        t0 = time.perf_counter()
+        sils.append(render(body, poses, rigs[spec]))
+        render_ms[spec] = 1000 * (time.perf_counter() - t0) / n_frames
+    masks = _pad_masks(sils)  # (T, R, C, H, W)
+    del sils
+    true_volume = union_volume(body, poses)
+    hulls, carve_ms = {}, {}
+    for spec, voxel in task.groups:
+        grid = VoxelGrid.from_bounds(config.carve_bounds, voxel / 1000.0)
+        r = rig_names.index(spec)
+        t0 = time.perf_counter()
+        out = []
+        for i in range(0, n_frames, 16):
+            part = masks[i:i + 16, r, :len(rigs[spec][0])]
+            out += carve(part, RigBatch.stack(rigs[spec][i:i + 16]), [grid])
+        carve_ms[(spec, voxel)] = 1000 * (time.perf_counter() - t0) / n_frames
+        hulls[(spec, voxel)] = out
+    outputs = {}
+    for objective in task.objectives:
+        fitted = _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, frame_ids[0],
+                               checkpoints, progress)
+        outputs[objective] = _rows(config, task, objective, body, poses, frame_ids, rigs, hulls, true_volume,
+                                   render_ms, carve_ms, fitted, part_errors, posture_error)
+    return outputs
+
+
+def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, first_frame, checkpoints, progress):
+    """Batched capture of every group of the task with one objective, checkpointed per frame.
+
+    Returns ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` and ``fit_ms (T,)`` (batched wall time).
+    """
+    from torchcap.cameras import RigBatch
+    from torchcap.fit import capture, make_targets
+    from torchcap.motions import initial_heading
+
+    n_frames = masks.shape[0]
+    view = [rig_names.index(r) for r, _ in task.groups]
+    path = None
+    empty = {"poses": [], "D": [], "iterations": [], "fit_ms": []}
+    state = empty
+    if checkpoints is not None and Path(checkpoints).is_dir():
+        path = Path(checkpoints) / f"{task.key(objective, config)}.pt"
+        if path.is_file():
+            try:
+                state = torch.load(path, weights_only=True)
+            except Exception:  # unreadable (cut short): the task starts again
+                state = empty
+    done = len(state["poses"])
+    if progress is not None and done:
+        progress(done)
+
+    def targets():
+        for f in range(done, n_frames):
+            hs = [hulls[g][f] for g in task.groups]
+            if objective == "improved":
+                batch = RigBatch.stack([rigs[r][f] for r in rig_names])
+                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view)
+            else:
+                yield make_targets(hs)
+
+    def record(_t, result, ms):
+        state["poses"].append(result.poses)
+        state["D"].append(result.objective_D)
+        state["iterations"].append(result.iterations)
+        state["fit_ms"].append(ms)
+        if path is not None:
+            tmp = path.with_suffix(".tmp")
+            torch.save(state, tmp)
+            os.replace(tmp, path)
+        if progress is not None:
+            progress(1)
+
+    if done < n_frames:
+        previous = state["poses"][-1] if done else None
+        capture(body, targets(), initial_heading(task.motion, first_frame), config.fit_config(objective), progress=record,
+                previous=previous)
+    return {"poses": torch.stack(state["poses"]), "D": torch.stack(state["D"]),
+            "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
+
+
+def _rows(config, task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms, fitted,
+          part_errors, posture_error) -> pd.DataFrame:
+    """The wide table of one task and objective: result columns, 14 part errors and 32 fitted parameters."""
+    rows = len(task.groups)
+    tables = []
+    for b, (spec, voxel) in enumerate(task.groups):
+        recovered = fitted["poses"][:, b]
+        parts = part_errors(body, poses, recovered).numpy()
+        error = posture_error(body, poses, recovered).numpy()
+        hs = hulls[(spec, voxel)]
+        volume = [h.volume_m3 for h in hs]
+        table = pd.DataFrame({
+            "motion": task.motion, "rig": spec, "n_cameras": len(rigs[spec][0]), "voxel_mm": voxel,
+            "objective": objective, "frame": frame_ids,
+            "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
+            "posture_error_mm": error, "objective_D": fitted["D"][:, b].numpy(),
+            "iterations": fitted["iterations"][:, b].numpy(),
+            "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
+            "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
+            "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],
+            "fit_ms": [ms / rows for ms in fitted["fit_ms"]],
+        })
+        for j, name in enumerate(SEGMENT_NAMES):
+            table[name] = parts[:, j]
+        for k, name in enumerate(parameter_names()):
+            table[name] = recovered[:, k].numpy()
+        tables.append(table)
+    return pd.concat(tables, ignore_index=True)
+
+
+# --- storage -------------------------------------------------------------------------------------
+
+
+class Store:
+    """A sweep's output folder: per-task group files, the derived CSVs and checkpoints."""
+
+    def __init__(self, out: str | Path, config: SweepConfig):
+        self.out = Path(out)
+        self.groups = self.out / "groups"
+        self.checkpoints = self.out / "checkpoints"
+        self.config = config
+
+    def open(self) -> None:
+        """Create the folder, or check that the sweep already in it has the same settings."""
+        import tomli_w
+
+        if self.out.exists() and not self.out.is_dir():
+            raise TorchcapError(f"--out {self.out} exists and is not a folder")
+        stored = self.out / "sweep.toml"
+        if stored.is_file():
+            previous = tomllib.loads(stored.read_text())
+            before = previous.get("settings", {})
+            now = json.loads(json.dumps(_drop_none(self.config.settings())))
+            if before != now:
+                keys = [k for k in set(before) | set(now) if before.get(k) != now.get(k)]
+                raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(sorted(keys))}); "
+                                    "use another --out, or delete the folder to start again")
+        self.groups.mkdir(parents=True, exist_ok=True)
+        self.checkpoints.mkdir(exist_ok=True)
+        data = {"config": _drop_none(self.config.to_toml()), "settings": _drop_none(self.config.settings())}
+        _atomic_write(stored, tomli_w.dumps(data))
+
+    def wide(self) -> pd.DataFrame:
+        """Every finished row (all group files), in a stable order."""
+        files = sorted(self.groups.glob("*.csv"))
+        if not files:
+            return pd.DataFrame(columns=RESULT_COLUMNS)
+        table = pd.concat([pd.read_csv(f, dtype={"rig": str}) for f in files], ignore_index=True)
+        return _ordered(table, self.config)
+
+    def done(self) -> set:
+        table = self.wide()
+        if table.empty:
+            return set()
+        units = set()
+        for (m, r, v, o), g in table.groupby(["motion", "rig", "voxel_mm", "objective"]):
+            if len(g) == frame_count(self.config, m):
+                units.add((m, r, float(v), o))
+        return units
+
+    def save(self, task: Task, objective: str, table: pd.DataFrame) -> None:
+        """Write one finished (task, objective) atomically, rebuild the CSVs, drop its checkpoint."""
+        key = task.key(objective, self.config)
+        _atomic_write(self.groups / f"{key}.csv", table.to_csv(index=False))
+        self.write_csvs()
+        (self.checkpoints / f"{key}.pt").unlink(missing_ok=True)
+
+    def write_csvs(self) -> pd.DataFrame:
+        """``results.csv``, ``parts.csv`` and ``poses.csv`` from the group files; returns the wide table."""
+        table = self.wide()
+        keys = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"]
+        for name, columns in (("results.csv", RESULT_COLUMNS), ("parts.csv", keys + list(SEGMENT_NAMES)),
+                              ("poses.csv", keys + parameter_names())):
+            present = [c for c in columns if c in table.columns]
+            _atomic_write(self.out / name, table[present].to_csv(index=False))
+        return table
+
+
+def _drop_none(d: dict) -> dict:
+    return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _ordered(table: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
+    """Rows in config order: motion, rig, voxel, objective, frame (rows of dropped config entries last)."""
+    def rank(values, order):
+        index = {v: i for i, v in enumerate(order)}
+        return values.map(lambda v: index.get(v, len(order)))
+
+    table = table.assign(_m=rank(table["motion"], config.motions), _r=rank(table["rig"], config.rigs),
+                         _v=rank(table["voxel_mm"].astype(float), config.voxel_mm),
+                         _o=rank(table["objective"], config.objectives))
+    table = table.sort_values(["_m", "motion", "_r", "rig", "_v", "voxel_mm", "_o", "objective", "frame"], kind="stable")
+    return table.drop(columns=["_m", "_r", "_v", "_o"]).reset_index(drop=True)
+
+
+# --- running ------------------------------------------------------------------------------------
+
+
+def run(config: SweepConfig | str | Path, out: str | Path | None = None, scheduler: str | None = None,
+        workers: int | None = None, progress: bool = False) -> pd.DataFrame:
+    """Run a sweep; returns the wide results table (results, part errors and fitted parameters per row).
+
+    Args:
+        config: a :class:`SweepConfig` or the path of a TOML file.
+        out: output folder (results are written, and a rerun resumes there); None keeps
+            everything in memory.
+        scheduler: address of a Dask scheduler (``tcp://host:8786``): tasks run on its workers.
+        workers: start a local Dask cluster with this many worker processes.
+        progress: show a tqdm progress bar.
+    """
+    if not isinstance(config, SweepConfig):
+        config = load_config(config)
+    store = Store(out, config) if out is not None else None
+    if store is not None:
+        store.open()
+    done = store.done() if store is not None else set()
+    tasks = plan(config, done)
+    total = sum(frame_count(config, t.motion) * len(t.objectives) for t in tasks)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, unit="frame", desc="sweep", disable=not progress, leave=True)
+    finished: list[pd.DataFrame] = []
+
+    def keep(task, objective, table):
+        if store is not None:
+            store.save(task, objective, table)
+        finished.append(table)
+
+    try:
+        if scheduler is None and workers is None:
+            for task in tasks:
+                bar.set_postfix_str(f"{task.motion}: {len(task.groups)} rows", refresh=False)
+                outputs = run_task(config, task, store.checkpoints if store else None, progress=bar.update)
+                for objective, table in outputs.items():
+                    keep(task, objective, table)
+        else:
+            _run_dask(config, tasks, store, scheduler, workers, bar, keep)
+    finally:
+        bar.close()
+    if store is not None:
+        return store.write_csvs()
+    if not finished:
+        return pd.DataFrame(columns=RESULT_COLUMNS)
+    return _ordered(pd.concat(finished, ignore_index=True), config)
+
+
+def _dask_task(config: SweepConfig, task: Task, checkpoints: str | None, threads: int):
+    torch.set_num_threads(threads)
+    return run_task(config, task, checkpoints)
+
+
+def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
+    """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
+    cluster = None
+    try:
+        if scheduler is not None:
+            client = Client(scheduler, timeout="20s")
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+            client = Client(cluster)
+    except (OSError, TimeoutError) as err:
+        raise TorchcapError(f"cannot reach the Dask scheduler {scheduler}: {err}") from None
+    threads = torch.get_num_threads()
+    try:
+        checkpoints = str(store.checkpoints.resolve()) if store is not None else None
+        futures = {client.submit(_dask_task, config, task, checkpoints, threads, pure=False): task for task in tasks}
+        for future in as_completed(futures):
+            task = futures[future]
+            outputs = future.result()
+            for objective, table in outputs.items():
+                keep(task, objective, table)
+            bar.update(frame_count(config, task.motion) * len(outputs))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def summary_table(table: pd.DataFrame) -> pd.DataFrame:
+    """Per (motion, rig, voxel, objective): posture-error statistics (the paper's), volume ratio and times."""
+    from torchcap.paper import published
+
+    rows = []
+    keys = ["motion", "rig", "voxel_mm", "objective"]
+    for (m, r, v, o), g in table.groupby(keys, sort=False):
+        e = g["posture_error_mm"].to_numpy(dtype=float)
+        paper = published(m, r, v)
+        rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
+                     "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
+                     "paper_mean": paper["mean"] if paper else float("nan"),
+                     "volume_ratio": g["volume_ratio"].mean(), "iterations": g["iterations"].mean(),
+                     "fit_ms": g["fit_ms"].mean(), "carve_ms": g["carve_ms"].mean()})
+    return pd.DataFrame(rows)
