@@ -26,5 +26,13 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/torchcap bench all --out reports/bench.md
 
+# The paper reproduced: each sweep config's results and report, recomputed from scratch into reports/<name>/.
+REPORTS := table1 table3 arrangements objectives
+reports: $(STAMP)
+	@for name in $(REPORTS); do \
+		rm -rf reports/$$name && \
+		$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet || exit 1; \
+	done
+
 clean:
 	rm -rf $(VENV) torchcap-demo

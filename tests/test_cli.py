@@ -36,7 +36,7 @@ def walk_dir(tmp_path_factory):
 def test_help_lists_commands():
     result = subprocess.run([sys.executable, "-m", "torchcap.cli", "--help"], capture_output=True, text=True)
     assert result.returncode == 0
-    for command in ("render", "carve", "mesh", "bench"):
+    for command in ("render", "carve", "capture", "mesh", "bench", "sweep", "report", "demo"):
         assert command in result.stdout
 
 

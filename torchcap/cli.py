@@ -306,6 +306,7 @@ def _print_summary(table) -> None:
         return
     shown = summary[["motion", "rig", "voxel_mm", "objective", "frames", "mean", "std", "min", "max", "paper_mean",
                      "volume_ratio", "iterations", "fit_ms"]].rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
+    shown["voxel_mm"] = shown["voxel_mm"].map(lambda v: f"{v:g}")
     print("posture error (mm) per configuration; 'paper' is the published mean where the paper ran it")
     print(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}", na_rep="-"))
 

@@ -122,10 +122,11 @@ PRESETS = ("P1", "P2", "P3", "ORT", "TRI", "top")
 
 def is_moving(spec: str) -> bool:
     """Whether the rig named ``spec`` moves with the subject (contains ``ORT``)."""
-    return "ORT" in _parts(spec)
+    return "ORT" in preset_parts(spec)
 
 
-def _parts(spec: str) -> list[str]:
+def preset_parts(spec: str) -> list[str]:
+    """The preset names of a rig spec joined by "+" (``"P1+top"`` -> ``["P1", "top"]``), validated."""
     parts = [p.strip() for p in spec.split("+")]
     for p in parts:
         if p not in PRESETS:
@@ -143,7 +144,7 @@ def preset_rigs(spec: str, poses: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
     frames = poses.shape[0]
     fixed: list[Rig] = []
     moving = None
-    for part in _parts(spec):
+    for part in preset_parts(spec):
         if part == "ORT":
             moving = ort_rigs(poses[:, 0:3], size)
         elif part == "top":

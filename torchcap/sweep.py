@@ -41,6 +41,7 @@ import json
 import os
 import time
 import tomllib
+import warnings
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -163,8 +164,6 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
         _fail(where, "body", f"must be one of {', '.join(BODIES)}, got {body!r}")
     motions = _list(raw, "motions", where, str, lambda m: m in MOTIONS, f"must name built-in motions ({', '.join(MOTIONS)})")
     rigs = _list(raw, "rigs", where, str, None, "must be rig names or calibration paths")
-    for spec in rigs:
-        _check_rig(spec, Path(base), where)
     voxels = _list(raw, "voxel_mm", where, (int, float), lambda v: 1 <= v <= 500, "must be voxel sizes in mm (1 to 500)")
     voxels = tuple(float(v) for v in voxels)
     bounds = raw.get("bounds")
@@ -192,6 +191,13 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     for key in ("title", "notes"):
         if not isinstance(raw.get(key, ""), str):
             _fail(where, key, "must be a string")
+    for name in motions:
+        if not _frame_ids(frames, _motion_length(name)):
+            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({_motion_length(name)} frames)")
+    from torchcap.rigs import STUDIO_BOUNDS
+
+    for spec in rigs:
+        _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
     objectives, fit = _parse_fit(raw.get("fit", {}), where)
     run = raw.get("run", {})
     if not isinstance(run, dict):
@@ -250,23 +256,29 @@ def _rig_path(spec: str, base: Path) -> Path:
     return path if path.is_absolute() else base / path
 
 
-def _check_rig(spec: str, base: Path, where: str) -> None:
+def _check_rig(spec: str, base: Path, bounds: tuple[float, ...], where: str) -> None:
+    """A preset name that parses, or a calibration file that reads; warns about cameras blind to the bounds."""
+    from torchcap.carve import cameras_seeing
     from torchcap.io import first_rig
-    from torchcap.rigs import _parts
+    from torchcap.rigs import preset_parts
 
-    if _is_path(spec):
-        path = _rig_path(spec, base)
-        if not path.exists():
-            _fail(where, "rigs", f"calibration {spec!r} not found (looked for {path})")
+    if not _is_path(spec):
         try:
-            first_rig(path)
-        except TorchcapError as err:
-            _fail(where, "rigs", f"{spec!r}: {err}")
-    else:
-        try:
-            _parts(spec)
+            preset_parts(spec)
         except TorchcapError as err:
             _fail(where, "rigs", str(err))
+        return
+    path = _rig_path(spec, base)
+    if not path.exists():
+        _fail(where, "rigs", f"calibration {spec!r} not found (looked for {path})")
+    try:
+        rig = first_rig(path)
+    except TorchcapError as err:
+        _fail(where, "rigs", f"{spec!r}: {err}")
+    for name, ok in zip(rig.names, cameras_seeing(rig, bounds).tolist()):
+        if not ok:
+            warnings.warn(f"rig {spec}: camera {name} sees none of the carving bounds {list(bounds)}; "
+                          "every voxel will be carved away", stacklevel=2)
 
 
 def _check_grids(config: SweepConfig, where: str) -> None:
@@ -314,7 +326,8 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
 
 
 def frame_count(config: SweepConfig, motion_name: str) -> int:
-    return len(_frame_ids(config, _motion_length(motion_name)))
+    """Frames of ``motion_name`` that the sweep fits."""
+    return len(_frame_ids(config.frames, _motion_length(motion_name)))
 
 
 def _motion_length(name: str) -> int:
@@ -324,11 +337,11 @@ def _motion_length(name: str) -> int:
     return motion(name, SimpleDummy()).shape[0]
 
 
-def _frame_ids(config: SweepConfig, length: int) -> list[int]:
+def _frame_ids(frames: str | None, length: int) -> list[int]:
     from torchcap.io import parse_frames
 
     ids = list(range(length))
-    sel = parse_frames(config.frames)
+    sel = parse_frames(frames)
     return ids if sel is None else ids[sel]
 
 
@@ -375,9 +388,7 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
 
     body = SimpleDummy()
     all_poses = motion(task.motion, body)
-    frame_ids = _frame_ids(config, all_poses.shape[0])
-    if not frame_ids:
-        raise TorchcapError(f"frames {config.frames!r} selects no frame of {task.motion} ({all_poses.shape[0]} frames)")
+    frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
     n_frames = len(frame_ids)
     rig_names = list(dict.fromkeys(r for r, _ in task.groups))
@@ -680,7 +691,7 @@ def summary_table(table: pd.DataFrame) -> pd.DataFrame:
     keys = ["motion", "rig", "voxel_mm", "objective"]
     for (m, r, v, o), g in table.groupby(keys, sort=False):
         e = g["posture_error_mm"].to_numpy(dtype=float)
-        paper = published(m, r, v)
+        paper = published(m, r, v) if len(g) == _motion_length(m) else None  # published over whole sequences
         rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
                      "paper_mean": paper["mean"] if paper else float("nan"),
