@@ -67,12 +67,13 @@ def test_results_columns_and_rows(small):
     assert np.allclose(table["posture_error_mm"].to_numpy(), results["posture_error_mm"].to_numpy(), rtol=1e-9)
 
 
-def test_same_config_same_numbers(small, tmp_path):
-    config, out, _ = small
+def test_same_config_same_numbers(small):
+    config, out, table = small
     again = run(config)  # in memory, no folder
+    assert (again[NUMBERS].to_numpy() == table[NUMBERS].to_numpy()).all()
+    # the files keep 10 significant digits
     before = pd.read_csv(out / "results.csv")
-    assert (again[NUMBERS].to_numpy() == before[NUMBERS].to_numpy()).all() or np.allclose(
-        again[NUMBERS].to_numpy(float), before[NUMBERS].to_numpy(float), rtol=1e-9, atol=0)
+    assert np.allclose(again[NUMBERS].to_numpy(float), before[NUMBERS].to_numpy(float), rtol=1e-9, atol=0)
 
 
 def test_rerun_skips_finished_work(small, capsys):
@@ -189,9 +190,12 @@ def test_killed_sweep_resumes_and_loses_nothing(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "1 finished, 1 to run" in result.stdout
     resumed = pd.read_csv(out / "results.csv")
-    fresh = run(config)  # uninterrupted, in memory
+    run(config, tmp_path / "fresh")  # uninterrupted
+    fresh = pd.read_csv(tmp_path / "fresh" / "results.csv")
     assert len(resumed) == len(fresh) == 18
     assert (resumed[NUMBERS].to_numpy() == fresh[NUMBERS].to_numpy()).all()
+    for name in ("parts.csv", "poses.csv"):
+        assert (out / name).read_text() == (tmp_path / "fresh" / name).read_text()
     assert not list((out / "checkpoints").glob("*.pt"))
 
 

@@ -36,6 +36,20 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path, dpi: int) -> None:
+    """Save a figure as a palette PNG (a few times smaller than matplotlib's RGBA; the reports are committed)."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    buffer.seek(0)
+    with Image.open(buffer) as image:
+        image.convert("RGB").quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(path, optimize=True)
+
+
 def load(out: str | Path) -> tuple[dict, pd.DataFrame]:
     """The stored config and the wide table (results, part errors and fitted parameters) of a sweep folder."""
     out = Path(out)
@@ -180,7 +194,7 @@ def _curves(plt, group, column, ylabel, title, path, log=False):
     for ax, voxel in zip(axes[0], voxels):
         part = group[group["voxel_mm"].astype(float) == voxel]
         for rig, g in part.groupby("rig", sort=False):
-            ax.plot(g["frame"], g[column], marker=".", lw=1.2, label=rig)
+            ax.plot(g["frame"], g[column], marker=".", lw=1.2, label=rig, ls="--" if "+top" in rig else "-")
         ax.set_title(f"{voxel:g} mm voxels")
         ax.set_xlabel("frame")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
@@ -191,8 +205,7 @@ def _curves(plt, group, column, ylabel, title, path, log=False):
     axes[0][-1].legend(fontsize=8, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+    _save(plt, fig, path, dpi=80)
 
 
 def _curves_section(out, plt, motion, objective, group):
@@ -222,8 +235,7 @@ def _parts_section(out, plt, motion, objective, group, body_name):
     fig.colorbar(im, ax=ax, label="mean segment error (mm)")
     ax.set_title(f"{motion}, objective {objective}: mean error per body part")
     fig.tight_layout()
-    fig.savefig(out / name, dpi=80)
-    plt.close(fig)
+    _save(plt, fig, out / name, dpi=80)
     rows = [[_label(*c)] + [f"{v:.1f}" for v in means[i]] for i, c in enumerate(configs)]
     complete = group["frame"].nunique() == _motion_length(motion)
     for c in configs:
@@ -279,8 +291,7 @@ def _overlay_section(out, plt, motion, objective, group):
     fig.suptitle(f"{motion}, objective {objective}: true (blue) and recovered (red) postures, "
                  "seen along y (x-z plane) and along x (y-z plane)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(out / name, dpi=72)
-    plt.close(fig)
+    _save(plt, fig, out / name, dpi=64)
     return [f"![true and recovered postures]({name})", ""]
 
 

@@ -566,10 +566,11 @@ class Store:
         """``results.csv``, ``parts.csv`` and ``poses.csv`` from the group files; returns the wide table."""
         table = self.wide()
         keys = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"]
-        for name, columns in (("results.csv", RESULT_COLUMNS), ("parts.csv", keys + list(SEGMENT_NAMES)),
-                              ("poses.csv", keys + parameter_names())):
+        # results keep 10 significant digits; part errors (mm) and parameters (m, rad) 7, i.e. below a micrometre
+        for name, columns, digits in (("results.csv", RESULT_COLUMNS, 10), ("parts.csv", keys + list(SEGMENT_NAMES), 7),
+                                      ("poses.csv", keys + parameter_names(), 7)):
             present = [c for c in columns if c in table.columns]
-            _atomic_write(self.out / name, table[present].to_csv(index=False))
+            _atomic_write(self.out / name, table[present].to_csv(index=False, float_format=f"%.{digits}g"))
         return table
 
 
