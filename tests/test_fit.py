@@ -10,7 +10,8 @@ from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
 from torchcap.carve import carve
 from torchcap.cli import main
-from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, initial_posture, make_targets)
+from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
+                          make_targets)
 from torchcap.distances import segment_sdf
 from torchcap.grid import VoxelGrid
 from torchcap.io import read_poses
@@ -102,9 +103,39 @@ def test_capture_starts_from_standing_then_previous_result(walk):
     assert float(posture_error(body, poses[2:3], result.poses[2])[0]) < 40
 
 
+def test_candidates_keep_each_rows_lowest_objective(walk):
+    body, poses, rig, sil, hulls = walk
+    targets = make_targets([hulls[0], hulls[0]])
+    good, bad = poses[:1].clone(), poses[:1].clone()
+    bad[0, 10] += 0.8  # an arm swung far away
+    starts = torch.stack([torch.cat([good, bad]), torch.cat([bad, good])])  # (K=2, B=2, 32): the good start differs per row
+    config = FitConfig(max_iterations=30, dtype=torch.float64)
+    result = fit_candidates(body, starts, targets, config)
+    alone = [fit(body, starts[k], targets, config) for k in range(2)]
+    losses = torch.stack([a.loss for a in alone])  # (K, B)
+    assert not torch.equal(losses.argmin(0)[0], losses.argmin(0)[1])  # the rows keep different candidates
+    for b in range(2):
+        k = int(losses[:, b].argmin())
+        assert torch.allclose(result.poses[b], alone[k].poses[b], atol=1e-8)
+        assert torch.isclose(result.loss[b], losses[k, b])
+    assert torch.equal(result.iterations, alone[0].iterations + alone[1].iterations)
+
+
+def test_capture_with_prediction_tracks_at_least_as_well(walk):
+    body, poses, rig, sil, hulls = walk
+    frames = [make_targets([hulls[2 * f]], sil[f:f + 1], rig.batch(), [0]) for f in range(3)]
+    kw = dict(objective="improved", max_iterations=40, max_iterations_first=150)
+    plain = capture(body, iter(frames), 0.0, FitConfig(predict=False, **kw))
+    predicted = capture(body, iter(frames), 0.0, FitConfig(**kw))  # the improved objective predicts by default
+    assert torch.equal(plain.poses[:2], predicted.poses[:2])  # no prediction before two frames exist
+    assert (predicted.iterations[2:] > plain.iterations[2:]).all()  # two starts per row from frame 2 on
+    final = [Objective(body, frames[2], FitConfig(**kw).resolved())(r.poses[2].float()) for r in (plain, predicted)]
+    assert float(final[1][0]) <= float(final[0][0]) * 1.05
+
+
 def test_no_fit_reads_the_true_posture(tmp_path, capsys):
     """Guard: the fitting API takes no true posture, and the capture command ignores poses.csv."""
-    for fn in (fit, capture, initial_posture, make_targets):
+    for fn in (fit, fit_candidates, capture, initial_posture, make_targets):
         params = set(inspect.signature(fn).parameters)
         assert not params & {"true_poses", "truth", "poses_true", "gt"}
     layout = tmp_path / "walk"

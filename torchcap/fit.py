@@ -25,7 +25,10 @@ is projected onto the joint limits.
 
 Motion capture (section 3.5): frame 0 starts from the standing posture placed
 at the hull's centroid with the subject's initial heading; every later frame
-starts from the previous frame's result. Nothing here ever sees a true posture.
+starts from the previous frame's result. With ``predict`` (the improved
+objective's default) a tracked frame is fitted, in the same batch, from the
+constant-velocity prediction ``2 x[t-1] - x[t-2]`` too, and each row keeps the
+fit with the lower objective. Nothing here ever sees a true posture.
 """
 
 from __future__ import annotations
@@ -49,6 +52,11 @@ OBJECTIVES = ("paper", "axis", "improved")
 #: (35 mm, six rigs): the paper's objective keeps its accuracy with a larger, decaying step (94 against
 #: 111 ms per rig-frame); the improved one loses 1.8 mm with it, so it keeps a constant 0.01.
 STEP_DEFAULTS = {"paper": (0.015, 0.98), "axis": (0.015, 0.98), "improved": (0.01, 1.0)}
+
+#: Whether tracking also starts each frame from a constant-velocity prediction. The paper starts from the
+#: previous frame only, and its objective does not gain (walk, P1+top, 50 mm: 14.9 either way; gymnastics
+#: 19.8 -> 21.6 mm); the improved objective does (walk 6.2 -> 5.5, gymnastics 13.6 -> 9.2, run 35.7 -> 27.9 mm).
+PREDICT_DEFAULTS = {"paper": False, "axis": False, "improved": True}
 
 #: Segment weights w_j, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and 35 mm).
 DEFAULT_WEIGHTS = (1.0,) * 14
@@ -84,6 +92,9 @@ class FitConfig:
     was best at 50 mm and a whole voxel at 20 mm, so the threshold is a fixed 25 mm."""
     samples_per_segment: int = 48
     """Surface points per segment for the containment term."""
+    predict: bool | None = None
+    """Each tracked frame is also fitted from the constant-velocity prediction ``2 x[t-1] - x[t-2]`` (in the
+    same batch) and the fit with the lower objective is kept. None: the objective's own (``PREDICT_DEFAULTS``)."""
     dtype: torch.dtype = torch.float32
     """Working precision of the fit."""
 
@@ -91,7 +102,8 @@ class FitConfig:
         """This config with the objective's step defaults filled in, validated."""
         self.validate()
         lr, decay = STEP_DEFAULTS[self.objective]
-        return replace(self, lr=lr if self.lr is None else self.lr, lr_decay=decay if self.lr_decay is None else self.lr_decay)
+        return replace(self, lr=lr if self.lr is None else self.lr, lr_decay=decay if self.lr_decay is None else self.lr_decay,
+                       predict=PREDICT_DEFAULTS[self.objective] if self.predict is None else self.predict)
 
     def validate(self) -> None:
         if self.objective not in OBJECTIVES:
@@ -385,6 +397,38 @@ def _adam(body, objective, start, active, lr, cap, config):
     return best_params, steps
 
 
+def fit_candidates(body: SimpleDummy, starts: torch.Tensor, targets: FitTargets, config: FitConfig = FitConfig(),
+                   first: bool = False) -> FitResult:
+    """Fit every row from ``K`` starts ``(K, B, 32)`` in one batch and keep, per row, the lowest objective.
+
+    ``iterations`` counts the steps of all of a row's candidates (its cost).
+    """
+    k, b = starts.shape[:2]
+    if k == 1:
+        return fit(body, starts[0], targets, config, first=first)
+    result = fit(body, starts.reshape(k * b, -1), repeat_targets(targets, k), config, first=first)
+    best = result.loss.reshape(k, b).argmin(0)  # (B,)
+    rows = best * b + torch.arange(b)
+    return FitResult(result.poses[rows], result.objective_D[rows], result.iterations.reshape(k, b).sum(0),
+                     result.loss[rows])
+
+
+def repeat_targets(targets: FitTargets, k: int) -> FitTargets:
+    """The targets of ``B`` rows repeated ``k`` times (rows ``i * B + b``)."""
+    view = None if targets.view is None else targets.view.repeat(k)
+    return FitTargets(targets.points.repeat(k, 1, 1), targets.valid.repeat(k, 1), targets.distance_maps, view,
+                      targets.rigs)
+
+
+def _candidates(body: SimpleDummy, start: torch.Tensor, previous, before, config: FitConfig) -> torch.Tensor:
+    """The ``(K, B, 32)`` starts of one frame's fit: ``start``, and with ``predict`` the constant-velocity
+    prediction from the two previous results."""
+    out = [start]
+    if previous is not None and before is not None and config.resolved().predict:
+        out.append(body.clamp(2 * previous - before))
+    return torch.stack(out)
+
+
 def hull_centroid(targets: FitTargets) -> torch.Tensor:
     """``(B, 3)`` centroid of each row's boundary centres."""
     w = targets.valid.to(torch.float64)
@@ -420,7 +464,7 @@ class CaptureResult:
 
 
 def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitConfig(), progress=None,
-            previous: torch.Tensor | None = None) -> CaptureResult:
+            previous: torch.Tensor | None = None, before: torch.Tensor | None = None) -> CaptureResult:
     """Track a sequence: ``frames`` yields the :class:`FitTargets` of frames 0, 1, ... (rows aligned).
 
     Args:
@@ -430,12 +474,15 @@ def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitCo
             frame (the command line writes each frame's result as soon as it exists).
         previous: ``(B, 32)`` fitted postures of the frame before the first one yielded, to continue an
             interrupted capture; None starts from the standing posture (frame 0).
+        before: the fitted postures of the frame before ``previous`` (for ``config.predict``).
     """
     poses, starts, Ds, its, ms = [], [], [], [], []
     for t, targets in enumerate(frames):
         start = initial_posture(body, targets, heading) if previous is None else previous
         t0 = time.perf_counter()
-        result = fit(body, start, targets, config, first=previous is None)
+        result = fit_candidates(body, _candidates(body, start, previous, before, config), targets, config,
+                                first=previous is None)
+        before = previous
         ms.append(1000 * (time.perf_counter() - t0))
         starts.append(start)
         poses.append(result.poses)

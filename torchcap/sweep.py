@@ -469,8 +469,9 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
 
     if done < n_frames:
         previous = state["poses"][-1] if done else None
+        before = state["poses"][-2] if done > 1 else None
         capture(body, targets(), initial_heading(task.motion, first_frame), config.fit_config(objective), progress=record,
-                previous=previous)
+                previous=previous, before=before)
     return {"poses": torch.stack(state["poses"]), "D": torch.stack(state["D"]),
             "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
 
