@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.distances import axis_distance, nearest_surface, segment_sdf, surface_distance, to_local
+from torchcap.distances import (axis_distance, nearest_surface, segment_sdf, surface_distance, to_local,
+                                 to_local_rows)
 from torchcap.testing import random_poses
 
 
@@ -145,3 +146,17 @@ def test_nearest_surface_matches_surface_distance(dtype):
         chosen = full.gather(-1, j[..., None])[..., 0]
         tol = 1e-12 if dtype == torch.float64 else 2e-6
         assert torch.all(chosen <= full.amin(-1) + tol)
+
+
+def test_to_local_rows_equals_padded_to_local():
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(5)
+    sk = body(random_poses(gen, 3, body))
+    pts = torch.randn(3, 50, 3, generator=gen, dtype=torch.float64)
+    full = to_local(pts, sk)  # (3, 50, J, 3)
+    rows = torch.arange(3).repeat_interleave(50)
+    flat = to_local_rows(pts.reshape(-1, 3), rows, sk)
+    assert torch.allclose(flat, full.reshape(150, 14, 3), atol=1e-12)
+    seg = torch.randint(0, 14, (150,), generator=gen)
+    one = to_local_rows(pts.reshape(-1, 3), rows, sk, seg)
+    assert torch.allclose(one, full.reshape(150, 14, 3)[torch.arange(150), seg], atol=1e-12)

@@ -12,7 +12,7 @@ from torchcap.carve import carve
 from torchcap.cli import main
 from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
                           make_targets)
-from torchcap.distances import segment_sdf
+from torchcap.distances import axis_distance, segment_sdf, surface_distance
 from torchcap.grid import VoxelGrid
 from torchcap.io import read_poses
 from torchcap.metrics import posture_error
@@ -39,6 +39,43 @@ def test_assigned_sdf_equals_gather(walk):
     full = segment_sdf(body, sk, pts)
     j = torch.randint(0, 14, pts.shape[:2])
     assert torch.allclose(assigned_sdf(body, sk, pts, j), full.gather(-1, j[..., None])[..., 0], atol=1e-6)
+
+
+@pytest.mark.parametrize("objective", ["paper", "axis"])
+def test_objective_equals_its_definition(walk, objective):
+    """D over flat, unpadded rows equals the paper's formula evaluated centre by centre with the reference distances."""
+    body, poses, rig, sil, hulls = walk
+    targets = make_targets([hulls[0], hulls[3]])  # two rows of different sizes
+    weights = tuple(1.0 + 0.25 * j for j in range(14))
+    config = FitConfig(objective=objective, weights=weights, dtype=torch.float64)
+    trial = poses[:2].clone()
+    trial[:, 10] += 0.2
+    obj = Objective(body, targets, config.resolved())
+    sk = body(trial)
+    radii = obj.radii
+    for b in range(2):
+        pts = targets.points[b, targets.valid[b]][None]
+        one = type(sk)(sk.starts[b:b + 1], sk.ends[b:b + 1], sk.frames[b:b + 1])
+        dist = surface_distance(body, one, pts)[0] if objective == "paper" else (axis_distance(one, pts)[0] - radii).abs()
+        d, j = dist.min(-1)
+        expected = (torch.tensor(weights, dtype=torch.float64)[j] * d * d).sum()
+        assert torch.isclose(obj(trial)[b] * targets.counts[b], expected, rtol=1e-9)
+        if objective == "paper":
+            assert torch.isclose(obj.paper_D(trial)[b], expected, rtol=1e-9)
+
+
+def test_paper_D_hand_checked():
+    """One centre 0.1 m straight out from a forearm's side, far from every other segment: D = w * 0.1^2."""
+    body = SimpleDummy()
+    pose = body.standing_pose()[None]
+    sk = body(pose)
+    j = body.names.index("right forearm")
+    mid = 0.5 * (sk.starts[0, j] + sk.ends[0, j])
+    out = mid + (float(body.radii[j]) + 0.1) * torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)  # to the right
+    targets = FitTargets(out[None, None], torch.ones(1, 1, dtype=torch.bool))
+    weights = tuple(3.0 if k == j else 1.0 for k in range(14))
+    obj = Objective(body, targets, FitConfig(weights=weights, dtype=torch.float64).resolved())
+    assert torch.isclose(obj.paper_D(pose)[0], torch.tensor(3.0 * 0.01, dtype=torch.float64), rtol=1e-12)
 
 
 def test_rows_fit_together_as_alone(walk):

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from PIL import Image
 
 from torchcap.body import SEGMENT_NAMES, parameter_names
@@ -17,7 +18,7 @@ from torchcap.cli import main
 from torchcap.errors import TorchcapError
 from torchcap.report import write_report
 from torchcap.rigs import preset
-from torchcap.sweep import RESULT_COLUMNS, Store, load_config, parse_config, plan, run
+from torchcap.sweep import RESULT_COLUMNS, Store, _camera_subset, load_config, parse_config, plan, run
 
 SMALL = """
 title = "small"
@@ -84,6 +85,24 @@ def test_rerun_skips_finished_work(small, capsys):
     text = capsys.readouterr().out
     assert "4 finished, 0 to run" in text
     assert (out / "results.csv").read_text() == before
+
+
+def test_rig_inside_another_reuses_its_silhouettes(small):
+    """P1's cameras are P1+top's first four: the sweep takes P1's silhouettes from P1+top's render."""
+    from torchcap.body import SimpleDummy
+    from torchcap.motions import motion
+    from torchcap.rigs import preset_rigs
+    from torchcap.silhouettes import render
+
+    poses = motion("walk")[:2]
+    small_rig, big_rig, other = (preset_rigs(r, poses) for r in ("P1", "P1+top", "P2"))
+    assert _camera_subset(small_rig, big_rig) == [0, 1, 2, 3]
+    assert _camera_subset(big_rig, small_rig) is None and _camera_subset(other, big_rig) is None
+    body = SimpleDummy()
+    assert torch.equal(render(body, poses, small_rig), render(body, poses, big_rig)[:, :4])
+    _, out, table = small
+    assert (table.loc[table["rig"] == "P1", "render_ms"] == 0).all()
+    assert (table.loc[table["rig"] == "P1+top", "render_ms"] > 0).all()
 
 
 def test_calibration_file_rig_equals_preset(tmp_path):
@@ -266,3 +285,12 @@ def test_demo_writes_a_report(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "paper (Table 1, 42 frames)" in text and "torchcap, improved" in text
     assert (out / "report.md").is_file() and (out / "results.csv").is_file()
+
+
+def test_workers_option_runs_a_local_cluster(tmp_path, capsys):
+    pytest.importorskip("dask.distributed")
+    config = write(tmp_path, SMALL.replace('frames = "0:3"', 'frames = "0:2"').replace('["paper", "improved"]', '"paper"'))
+    assert main(["sweep", str(config), "--out", str(tmp_path / "one"), "--quiet", "--no-report"]) == 0
+    assert main(["sweep", str(config), "--out", str(tmp_path / "two"), "--workers", "1", "--quiet", "--no-report"]) == 0
+    a, b = (pd.read_csv(tmp_path / d / "results.csv") for d in ("one", "two"))
+    assert len(a) == 4 and (a[NUMBERS].to_numpy() == b[NUMBERS].to_numpy()).all()

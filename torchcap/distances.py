@@ -35,12 +35,38 @@ def to_local(points: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
         ``(B, N, J, 3)`` local coordinates.
     """
     # one batched product: local = F^T p - F^T s, as (B, N, 4) @ (B, 4, J * 3)
+    b, j = skeleton.starts.shape[:2]
+    ones = torch.ones(*points.shape[:2], 1, dtype=points.dtype, device=points.device)
+    return (torch.cat([points, ones], -1) @ local_transform(skeleton)).reshape(b, points.shape[1], j, 3)
+
+
+def local_transform(skeleton: Skeleton) -> torch.Tensor:
+    """``(B, 4, J * 3)`` matrices ``M`` with ``[p, 1] @ M`` = every segment's local coordinates of ``p``."""
     frames, starts = skeleton.frames, skeleton.starts  # (B, J, 3, 3), (B, J, 3)
     b, j = starts.shape[:2]
     rot = frames.permute(0, 2, 1, 3).reshape(b, 3, j * 3)  # [k, (j, c)] = F[j][k, c]
     shift = -(starts[:, :, None, :] @ frames)[:, :, 0, :].reshape(b, 1, j * 3)  # -(F^T s) as a row
-    ones = torch.ones(*points.shape[:2], 1, dtype=points.dtype, device=points.device)
-    return (torch.cat([points, ones], -1) @ torch.cat([rot, shift], 1)).reshape(b, points.shape[1], j, 3)
+    return torch.cat([rot, shift], 1)
+
+
+def to_local_rows(points: torch.Tensor, rows: torch.Tensor, skeleton: Skeleton,
+                  segments: torch.Tensor | None = None) -> torch.Tensor:
+    """Local coordinates of a flat set of points, each with its own skeleton row.
+
+    Args:
+        points: ``(P, 3)`` world points; ``rows``: ``(P,)`` their rows of ``skeleton`` (``B`` rows).
+        segments: optional ``(P,)`` one segment per point.
+
+    Returns:
+        ``(P, J, 3)`` in every segment's frame, or ``(P, 3)`` in the given segment's frame.
+    """
+    m = local_transform(skeleton)  # (B, 4, J * 3)
+    b, _, j3 = m.shape
+    homog = torch.cat([points, torch.ones_like(points[:, :1])], -1)  # (P, 4)
+    if segments is None:
+        return torch.bmm(homog[:, None, :], m[rows]).reshape(points.shape[0], j3 // 3, 3)
+    m = m.reshape(b, 4, j3 // 3, 3).permute(0, 2, 1, 3)  # (B, J, 4, 3)
+    return torch.bmm(homog[:, None, :], m[rows, segments])[:, 0]
 
 
 def _extrude(section_sdf: torch.Tensor, height: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
@@ -147,9 +173,14 @@ def nearest_surface(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor)
     every step): the same exact distances written with ``hypot`` and ``maximum``
     instead of stacked norms. Tested against :func:`surface_distance`.
     """
-    local = to_local(points, skeleton)  # (B, N, J, 3)
+    return nearest_surface_local(body, to_local(points, skeleton))
+
+
+@torch.no_grad()
+def nearest_surface_local(body: SimpleDummy, local: torch.Tensor) -> torch.Tensor:
+    """:func:`nearest_surface` from local coordinates ``(*, J, 3)``; returns ``(*)``."""
     x, y, z = local.unbind(-1)
-    dtype = points.dtype
+    dtype = local.dtype
     radii, lengths = body.radii.to(dtype), body.lengths.to(dtype)
     half_depth, half_width, corner = body.trunk
     qx = x[..., 0].abs() - (half_depth - corner)

@@ -42,7 +42,8 @@ import torch
 
 from torchcap.body import SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project
-from torchcap.distances import axis_distance, cylinder_sdf, nearest_surface, safe_norm, to_local, trunk_sdf
+from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_rows,
+                                 trunk_sdf)
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
 
@@ -144,6 +145,11 @@ class FitTargets:
     def counts(self) -> torch.Tensor:
         return self.valid.sum(-1)
 
+    def select(self, rows: torch.Tensor) -> "FitTargets":
+        """The targets of some rows ``(R,)`` only."""
+        view = None if self.view is None else self.view[rows]
+        return FitTargets(self.points[rows], self.valid[rows], self.distance_maps, view, self.rigs)
+
 
 def silhouette_distance_maps(masks: torch.Tensor) -> torch.Tensor:
     """``(*, H, W)`` booleans to float32 distance (pixels) to the nearest set pixel (0 where set, 0 if none is set)."""
@@ -212,10 +218,12 @@ class Objective:
     """The per-row objective ``(B,)`` for the fixed targets of one frame."""
 
     def __init__(self, body: SimpleDummy, targets: FitTargets, config: FitConfig):
-        self.body, self.config = body, config
+        self.body, self.config, self.targets = body, config, targets
         dt = config.dtype
-        self.points = targets.points.to(dt)
-        self.valid = targets.valid
+        # the rows' centres, flat (no padding): rows of different hull sizes cost what they hold
+        self.rows = targets.valid.nonzero()[:, 0]  # (P,)
+        self.points = targets.points[targets.valid].to(dt)  # (P, 3)
+        self.n_rows = targets.valid.shape[0]
         self.count = targets.counts.clamp_min(1).to(dt)
         self.weights = torch.tensor(config.weights, dtype=dt)
         self.radii = body.radii.to(dt).clone()
@@ -231,42 +239,50 @@ class Objective:
             self.maps_rows = self.maps[rows].to(dt)  # (B, C, H, W)
             self.focal = self.rigs.K[..., 0, 0].to(dt)  # (B, C)
 
+    def subset(self, rows: torch.Tensor) -> "Objective":
+        """The same objective for some rows ``(R,)`` only."""
+        return Objective(self.body, self.targets.select(rows), self.config)
+
     def paper_D(self, poses: torch.Tensor) -> torch.Tensor:
         """The paper's D ``(B,)``: weighted squared distance of each centre to its closest segment surface."""
         d, j = self._closest(poses, surfaces=True)
-        return ((self.weights[j] * d * d) * self.valid).sum(-1)
+        return self._row_sum(self.weights[j] * d * d)
+
+    def _row_sum(self, values: torch.Tensor) -> torch.Tensor:
+        """Per-row sums ``(B,)`` of per-centre values ``(P,)``."""
+        return values.new_zeros(self.n_rows).index_add(0, self.rows, values)
 
     def _closest(self, poses, surfaces: bool):
-        """Distance ``(B, N)`` of each centre to its closest segment, and that segment ``(B, N)``.
+        """Distance ``(P,)`` of each centre to its closest segment, and that segment ``(P,)``.
 
         The assignment is found without gradients over all segments; the distance to the
         assigned segment alone is then recomputed with gradients (same value, 14x less autograd).
         """
         sk = self.body(poses)
         with torch.no_grad():
-            if surfaces:
-                j = nearest_surface(self.body, _detached(sk), self.points)  # reassigned at every call
+            if surfaces:  # reassigned at every call
+                j = nearest_surface_local(self.body, to_local_rows(self.points, self.rows, _detached(sk)))
             else:
-                j = (axis_distance(_detached(sk), self.points) - self.radii).abs().argmin(-1)
+                j = (_axis_distance_rows(_detached(sk), self.points, self.rows) - self.radii).abs().argmin(-1)
         if surfaces:
-            d = assigned_sdf(self.body, sk, self.points, j).abs()
+            d = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j).abs()
         else:
-            d = (assigned_axis_distance(sk, self.points, j) - self.radii[j]).abs()
+            d = (assigned_axis_distance(sk, self.points, self.rows, j) - self.radii[j]).abs()
         return d, j
 
     def __call__(self, poses: torch.Tensor) -> torch.Tensor:
         objective = self.config.objective
         if objective in ("paper", "axis"):
             d, j = self._closest(poses, surfaces=objective == "paper")
-            return ((self.weights[j] * d * d) * self.valid).sum(-1) / self.count
+            return self._row_sum(self.weights[j] * d * d) / self.count
         sk = self.body(poses)
         with torch.no_grad():
-            j = nearest_surface(self.body, _detached(sk), self.points)
-        s = assigned_sdf(self.body, sk, self.points, j)
+            j = nearest_surface_local(self.body, to_local_rows(self.points, self.rows, _detached(sk)))
+        s = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j)
         tau = self.config.huber_m
         outside = s > tau
         huber = torch.where(outside, tau * (2 * s - tau), s * s)
-        hull_term = ((self.weights[j] * huber) * self.valid).sum(-1) / self.count
+        hull_term = self._row_sum(self.weights[j] * huber) / self.count
         return hull_term + self.config.containment_weight * self._containment(sk)
 
     def _containment(self, sk) -> torch.Tensor:
@@ -294,26 +310,33 @@ def _detached(sk: Skeleton) -> Skeleton:
     return Skeleton(sk.starts.detach(), sk.ends.detach(), sk.frames.detach())
 
 
-def _gather_segment(x: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
-    """Per-point rows of a per-segment tensor: ``x`` ``(B, J, ...)``, ``j`` ``(B, N)`` -> ``(B, N, ...)``."""
-    b = torch.arange(x.shape[0])[:, None].expand_as(j)
-    return x[b, j]
-
-
 def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
     """Signed distance ``(B, N)`` of each point to one given segment ``j`` ``(B, N)`` (equal to
     ``segment_sdf(...).gather(-1, j)``, computed for that segment only)."""
-    local = to_local(points, sk)  # (B, N, J, 3): one matrix product, cheaper to differentiate than a gather of frames
-    local = local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0]  # (B, N, 3)
-    dtype = points.dtype
+    local = to_local(points, sk)  # (B, N, J, 3)
+    return _assigned_sdf_local(body, local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0], j)
+
+
+def _assigned_sdf_local(body: SimpleDummy, local: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Signed distance ``(*)`` of points given in the frame of their own segment ``j`` ``(*)``."""
+    dtype = local.dtype
     limb = cylinder_sdf(local, body.radii.to(dtype)[j], body.lengths.to(dtype)[j])
     trunk = trunk_sdf(local, body)
     return torch.where(j == 0, trunk, limb)
 
 
-def assigned_axis_distance(sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
-    """Distance ``(B, N)`` of each point to the axis of one given segment ``j`` ``(B, N)``."""
-    start, end = _gather_segment(sk.starts, j), _gather_segment(sk.ends, j)
+def _axis_distance_rows(sk: Skeleton, points: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    """Distance ``(P, J)`` of flat points ``(P, 3)`` with skeleton rows ``(P,)`` to every segment's axis."""
+    start, end = sk.starts[rows], sk.ends[rows]  # (P, J, 3)
+    seg = end - start
+    rel = points[:, None] - start
+    t = ((rel * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
+    return safe_norm(rel - t[..., None] * seg)
+
+
+def assigned_axis_distance(sk: Skeleton, points: torch.Tensor, rows: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Distance ``(P,)`` of flat points ``(P, 3)`` (skeleton rows ``(P,)``) to the axis of one segment ``j`` ``(P,)``."""
+    start, end = sk.starts[rows, j], sk.ends[rows, j]
     seg = end - start
     rel = points - start
     t = ((rel * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-18)).clamp(0.0, 1.0)
@@ -362,7 +385,9 @@ def _adam(body, objective, start, active, lr, cap, config):
     """One Adam stage with per-row stopping; returns each row's best posture and its step count.
 
     A row stops once its objective has not fallen below ``(1 - rel_tol)`` times its best
-    value for ``patience`` consecutive steps; stopped rows keep their best posture.
+    value for ``patience`` consecutive steps; stopped rows keep their best posture, and the
+    objective is only evaluated for the rows still running (a batch costs the sum of its
+    rows' steps, not its rows times the slowest row's).
     """
     dt = config.dtype
     params = start.clone().requires_grad_(True)
@@ -375,10 +400,16 @@ def _adam(body, objective, start, active, lr, cap, config):
     best_params = start.clone()
     stall = torch.zeros(rows, dtype=torch.long)
     steps = torch.zeros(rows, dtype=torch.long)
+    evaluated, running = None, objective
     for _ in range(cap):
         opt.zero_grad(set_to_none=True)
-        loss = objective(params)  # (B,)
-        current = loss.detach()
+        idx = active.nonzero()[:, 0]
+        if evaluated is None or not torch.equal(idx, evaluated):  # the running rows changed
+            running = objective if len(idx) == rows else objective.subset(idx)
+            evaluated = idx
+        loss = running(params[idx])  # (R,)
+        current = torch.full((rows,), float("inf"), dtype=dt)
+        current[idx] = loss.detach()
         lower_than_best = active & (current < best)
         best_params = torch.where(lower_than_best[:, None], params.detach(), best_params)
         significant = current < best * (1 - config.rel_tol)
@@ -387,7 +418,7 @@ def _adam(body, objective, start, active, lr, cap, config):
         active &= stall < config.patience
         if not bool(active.any()):
             break
-        (loss * active).sum().backward()
+        (loss * active[idx]).sum().backward()
         opt.step()
         schedule.step()
         with torch.no_grad():

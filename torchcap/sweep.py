@@ -357,6 +357,21 @@ def _rigs_for(config: SweepConfig, spec: str, poses: torch.Tensor, frame_ids: li
     return presets.preset_rigs(spec, poses, tuple(config.image_size))
 
 
+def _camera_subset(small: list, big: list) -> list[int] | None:
+    """Indices of ``small``'s cameras among ``big``'s when every one is there, identical at every frame."""
+    names = big[0].names
+    if not set(small[0].names) <= set(names):
+        return None
+    cams = [names.index(n) for n in small[0].names]
+    for a, b in zip(small, big):
+        if a.names != small[0].names or b.names != names:
+            return None
+        c = torch.tensor(cams)
+        if not all(torch.equal(getattr(a, k), getattr(b, k)[c]) for k in ("K", "R", "t", "dist", "sizes")):
+            return None
+    return cams
+
+
 def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
     """Per-rig ``(T, C_r, H_r, W_r)`` silhouettes to one ``(T, R, C, H, W)`` tensor (zero padded)."""
     t = sils[0].shape[0]
@@ -392,12 +407,22 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
     poses = all_poses[frame_ids]
     n_frames = len(frame_ids)
     rig_names = list(dict.fromkeys(r for r, _ in task.groups))
-    rigs, sils, render_ms = {}, [], {}
-    for spec in rig_names:
-        rigs[spec] = _rigs_for(config, spec, poses, frame_ids)
-        t0 = time.perf_counter()
-        sils.append(render(body, poses, rigs[spec]))
-        render_ms[spec] = 1000 * (time.perf_counter() - t0) / n_frames
+    rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
+    sils, render_ms = {}, {}
+    # render the rigs with most cameras first; a rig whose cameras all belong to one already rendered
+    # (P1 inside P1+top) takes its silhouettes from it
+    for spec in sorted(rig_names, key=lambda r: -len(rigs[r][0])):
+        for other in sils:
+            cams = _camera_subset(rigs[spec], rigs[other])
+            if cams is not None:
+                w, h = (int(v) for v in rigs[spec][0].sizes.max(0).values)
+                sils[spec], render_ms[spec] = sils[other][:, cams, :h, :w], 0.0
+                break
+        else:
+            t0 = time.perf_counter()
+            sils[spec] = render(body, poses, rigs[spec])
+            render_ms[spec] = 1000 * (time.perf_counter() - t0) / n_frames
+    sils = [sils[spec] for spec in rig_names]
     masks = _pad_masks(sils)  # (T, R, C, H, W)
     del sils
     true_volume = union_volume(body, poses)
