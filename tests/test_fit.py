@@ -216,3 +216,36 @@ def test_step_defaults_per_objective():
         resolved = FitConfig(objective=objective).resolved()
         assert (resolved.lr, resolved.lr_decay) == (lr, decay)
     assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003
+
+
+DETERMINISM = """
+import hashlib
+import torchcap.fit as F
+from torchcap import SimpleDummy
+from torchcap.cameras import RigBatch
+from torchcap.carve import carve
+from torchcap.grid import VoxelGrid
+from torchcap.motions import motion
+from torchcap.rigs import preset
+from torchcap.silhouettes import render
+body = SimpleDummy()
+poses = motion("walk", body)[:1]
+hulls = []
+for name in ("P1+top", "P1"):
+    rig = preset(name)
+    hulls += carve(render(body, poses, rig), RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=v) for v in (0.05, 0.02)])
+targets = F.make_targets(hulls)
+start = F.initial_posture(body, targets, 0.0)
+result = F.fit(body, start, targets, F.FitConfig(max_iterations_first=150, max_iterations=40), first=True)
+print(hashlib.sha1(result.poses.numpy().tobytes()).hexdigest())
+"""
+
+
+def test_fit_is_deterministic_across_processes():
+    """Two threads, rows of different sizes: without deterministic kernels these hashes differ from run to run."""
+    import subprocess
+    import sys
+
+    runs = [subprocess.run([sys.executable, "-c", DETERMINISM], capture_output=True, text=True, check=True).stdout
+            for _ in range(3)]
+    assert runs[0] == runs[1] == runs[2] and len(runs[0].strip()) == 40

@@ -34,6 +34,7 @@ fit with the lower objective. Nothing here ever sees a true posture.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -348,8 +349,30 @@ def _cast(rigs: RigBatch, dtype) -> RigBatch:
                     rigs.camera_mask, rigs.names)
 
 
+@contextmanager
+def deterministic():
+    """Run with PyTorch's deterministic kernels, restoring the caller's setting afterwards.
+
+    With two threads the default CPU kernels of the per-row sums and of the gathers' backward
+    accumulate in a run-dependent order; the tracker amplifies those last-bit differences into
+    different postures, so fits always run deterministically (tested across processes).
+    """
+    before, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(before, warn_only=warn_only)
+
+
 def fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: FitConfig = FitConfig(),
         first: bool = False) -> FitResult:
+    """Fit ``B`` rows at once with Adam (see :func:`_fit`); deterministic (:func:`deterministic`)."""
+    with deterministic():
+        return _fit(body, init, targets, config, first)
+
+
+def _fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: FitConfig, first: bool) -> FitResult:
     """Fit ``B`` rows at once with Adam.
 
     Args:

@@ -28,10 +28,10 @@ progress also keeps a per-frame checkpoint in ``DIR/checkpoints/``, so an
 interrupted sweep, rerun with the same command, skips what is done and
 continues the task from its last finished frame.
 
-Determinism: a row's numbers depend on the rows it is batched with (float32
-rounding differs with padding), so the plan is a pure function of the config
-and of what is already done, and the same tasks run on one process or on Dask
-workers. The same config gives the same numbers, bit for bit.
+Determinism: a row's float32 rounding may depend on the rows it is batched
+with, so the plan is a pure function of the config and of what is already
+done, and the same tasks run on one process or on Dask workers. The same
+config gives the same numbers, bit for bit.
 """
 
 from __future__ import annotations
@@ -393,24 +393,36 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
         progress: callable ``(frames_done_increment)`` after each fitted frame.
     """
     from torchcap.body import SimpleDummy
-    from torchcap.cameras import RigBatch
-    from torchcap.carve import carve
-    from torchcap.grid import VoxelGrid
-    from torchcap.metrics import part_errors, posture_error
     from torchcap.motions import motion
-    from torchcap.silhouettes import render
     from torchcap.volume import union_volume
 
     body = SimpleDummy()
     all_poses = motion(task.motion, body)
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
-    n_frames = len(frame_ids)
     rig_names = list(dict.fromkeys(r for r, _ in task.groups))
     rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
+    masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
+    true_volume = union_volume(body, poses)
+    hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
+    outputs = {}
+    for objective in task.objectives:
+        fitted = _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, frame_ids[0],
+                               checkpoints, progress)
+        outputs[objective] = _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume,
+                                   render_ms, carve_ms, fitted)
+    return outputs
+
+
+def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
+    """Silhouettes ``(T, R, C, H, W)`` of every rig of a task (padded) and the render ms per frame of each.
+
+    The rigs with most cameras are rendered first; a rig whose cameras all belong to one already
+    rendered (P1 inside P1+top) takes its silhouettes from it (render time 0).
+    """
+    from torchcap.silhouettes import render
+
     sils, render_ms = {}, {}
-    # render the rigs with most cameras first; a rig whose cameras all belong to one already rendered
-    # (P1 inside P1+top) takes its silhouettes from it
     for spec in sorted(rig_names, key=lambda r: -len(rigs[r][0])):
         for other in sils:
             cams = _camera_subset(rigs[spec], rigs[other])
@@ -421,29 +433,28 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
         else:
             t0 = time.perf_counter()
             sils[spec] = render(body, poses, rigs[spec])
-            render_ms[spec] = 1000 * (time.perf_counter() - t0) / n_frames
-    sils = [sils[spec] for spec in rig_names]
-    masks = _pad_masks(sils)  # (T, R, C, H, W)
-    del sils
-    true_volume = union_volume(body, poses)
+            render_ms[spec] = 1000 * (time.perf_counter() - t0) / poses.shape[0]
+    return _pad_masks([sils[spec] for spec in rig_names]), render_ms
+
+
+def _carve_groups(config: SweepConfig, task: Task, rigs: dict, rig_names: list[str], masks: torch.Tensor):
+    """The hulls of every (rig, voxel) group at every frame, and the carve ms per frame of each group."""
+    from torchcap.cameras import RigBatch
+    from torchcap.carve import carve
+    from torchcap.grid import VoxelGrid
+
+    n_frames = masks.shape[0]
     hulls, carve_ms = {}, {}
     for spec, voxel in task.groups:
         grid = VoxelGrid.from_bounds(config.carve_bounds, voxel / 1000.0)
         r = rig_names.index(spec)
         t0 = time.perf_counter()
         out = []
-        for i in range(0, n_frames, 16):
-            part = masks[i:i + 16, r, :len(rigs[spec][0])]
-            out += carve(part, RigBatch.stack(rigs[spec][i:i + 16]), [grid])
+        for i in range(0, n_frames, 16):  # 16 frames per call bounds memory
+            out += carve(masks[i:i + 16, r, :len(rigs[spec][0])], RigBatch.stack(rigs[spec][i:i + 16]), [grid])
         carve_ms[(spec, voxel)] = 1000 * (time.perf_counter() - t0) / n_frames
         hulls[(spec, voxel)] = out
-    outputs = {}
-    for objective in task.objectives:
-        fitted = _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, frame_ids[0],
-                               checkpoints, progress)
-        outputs[objective] = _rows(config, task, objective, body, poses, frame_ids, rigs, hulls, true_volume,
-                                   render_ms, carve_ms, fitted, part_errors, posture_error)
-    return outputs
+    return hulls, carve_ms
 
 
 def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, first_frame, checkpoints, progress):
@@ -501,9 +512,10 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
             "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
 
 
-def _rows(config, task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms, fitted,
-          part_errors, posture_error) -> pd.DataFrame:
+def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms, fitted) -> pd.DataFrame:
     """The wide table of one task and objective: result columns, 14 part errors and 32 fitted parameters."""
+    from torchcap.metrics import part_errors, posture_error
+
     rows = len(task.groups)
     tables = []
     for b, (spec, voxel) in enumerate(task.groups):
