@@ -1,0 +1,127 @@
+"""The mesh dummy (issue 6 groundwork): tree, kinematics against a transform-by-transform reference, the closed
+surface, rigid skinning and the true volume against an independent lattice count."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchcap.mesh_body import HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, MeshDummy
+from torchcap.rotations import axis_rotation
+
+
+@pytest.fixture(scope="module")
+def dummy():
+    return MeshDummy()
+
+
+def random_poses(gen, n, dummy, spread=0.6):
+    lo, hi = dummy.lower_limits.clone(), dummy.upper_limits.clone()
+    lo[3], hi[3] = -math.pi, math.pi
+    mid = 0.5 * (lo + hi)
+    poses = mid + spread * (torch.rand(n, N_PARAMS, generator=gen, dtype=torch.float64) - 0.5) * (hi - lo)
+    poses[:, 0:3] = torch.tensor([0.1, -0.2, 0.95])
+    return dummy.clamp(poses)
+
+
+def test_tree_and_degrees_of_freedom():
+    assert len(SEGMENTS) == 15 and SEGMENTS[0].parent == -1 and SEGMENTS[0].name == "pelvis"
+    assert sum(len(s.axes) for s in SEGMENTS) + 3 == N_PARAMS == 32
+    assert len(SEGMENTS[0].axes) == len(SEGMENTS[1].axes) == 3 and SEGMENTS[1].parent == 0  # trunk and pelvis
+    assert all(s.parent < j for j, s in enumerate(SEGMENTS))
+
+
+def reference_forward(pose):
+    """One segment at a time with 4x4 homogeneous transforms."""
+    world = []
+    for j, seg in enumerate(SEGMENTS):
+        local = torch.eye(4, dtype=torch.float64)
+        for k, axis in enumerate(seg.axes):
+            r = torch.eye(4, dtype=torch.float64)
+            r[:3, :3] = axis_rotation(axis, pose[PARAM_SLICES[j].start + k])
+            local = local @ r
+        shift = torch.eye(4, dtype=torch.float64)
+        if seg.parent < 0:
+            shift[:3, 3] = pose[0:3]
+            world.append(shift @ local)
+        else:
+            shift[:3, 3] = torch.tensor(seg.joint, dtype=torch.float64) - torch.tensor(SEGMENTS[seg.parent].joint,
+                                                                                      dtype=torch.float64)
+            world.append(world[seg.parent] @ shift @ local)
+    return world
+
+
+def test_forward_kinematics_matches_reference(dummy):
+    gen = torch.Generator().manual_seed(3)
+    poses = random_poses(gen, 6, dummy, spread=1.0)
+    sk = dummy(poses)
+    for b in range(6):
+        ref = reference_forward(poses[b])
+        for j, seg in enumerate(SEGMENTS):
+            assert torch.allclose(sk.joints[b, j], ref[j][:3, 3], rtol=0, atol=1e-12)
+            assert torch.allclose(sk.rotations[b, j], ref[j][:3, :3], rtol=0, atol=1e-12)
+            end = ref[j] @ torch.tensor([*(np.subtract(seg.end, seg.joint)), 1.0], dtype=torch.float64)
+            assert torch.allclose(sk.ends[b, j], end[:3], rtol=0, atol=1e-12)
+
+
+def test_rest_surface_is_closed_and_1_80_m_tall(dummy):
+    mesh = dummy.rest_mesh
+    assert mesh.is_watertight and mesh.is_winding_consistent and len(mesh.faces) > 600
+    assert abs(mesh.bounds[1, 2] - HEIGHT) < 1e-6 and abs(mesh.bounds[0, 2]) < 1e-6
+    assert torch.allclose(dummy.vertices(dummy.standing_pose()[None])[0], dummy.rest_vertices, atol=1e-12)
+
+
+def test_skinning_is_rigid_per_segment(dummy):
+    gen = torch.Generator().manual_seed(4)
+    posed = dummy.vertices(random_poses(gen, 2, dummy, spread=1.0))
+    rest = dummy.rest_vertices
+    for j in range(15):
+        idx = (dummy.vertex_segments == j).nonzero()[:, 0][:20]
+        d_rest = torch.cdist(rest[idx], rest[idx])
+        for b in range(2):
+            assert torch.allclose(torch.cdist(posed[b, idx], posed[b, idx]), d_rest, atol=1e-12)
+
+
+def test_vertex_gradients_finite_at_zero_angles(dummy):
+    pose = dummy.standing_pose()[None].clone().requires_grad_(True)
+    dummy.vertices(pose).sum().backward()
+    assert torch.isfinite(pose.grad).all()
+    small = torch.zeros(1, 32, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda p: dummy.vertices(p)[:, ::97], (small,))
+
+
+def _inside_by_ray_parity(vertices, faces, points):
+    """Independent point-in-mesh: count crossings of a +z ray with the triangles (numpy, one point batch)."""
+    tri = vertices[faces]  # (F, 3, 3)
+    a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
+    inside = np.zeros(len(points), dtype=bool)
+    for i, p in enumerate(points):
+        q = p[:2] + 1e-9 * np.array([1.0, math.pi])  # off any shared edge
+        d1 = (b[:, 0] - a[:, 0]) * (q[1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (q[0] - a[:, 0])
+        d2 = (c[:, 0] - b[:, 0]) * (q[1] - b[:, 1]) - (c[:, 1] - b[:, 1]) * (q[0] - b[:, 0])
+        d3 = (a[:, 0] - c[:, 0]) * (q[1] - c[:, 1]) - (a[:, 1] - c[:, 1]) * (q[0] - c[:, 0])
+        hit = ((d1 > 0) & (d2 > 0) & (d3 > 0)) | ((d1 < 0) & (d2 < 0) & (d3 < 0))
+        if not hit.any():
+            continue
+        t = tri[hit]
+        n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        z = t[:, 0, 2] + (n[:, 0] * (t[:, 0, 0] - q[0]) + n[:, 1] * (t[:, 0, 1] - q[1])) / n[:, 2]
+        inside[i] = (z > p[2]).sum() % 2 == 1
+    return inside
+
+
+@pytest.mark.parametrize("which", ["standing", "posed"])
+def test_volume_matches_a_lattice_count(dummy, which):
+    pose = dummy.standing_pose()[None]
+    if which == "posed":  # a step with bent elbows, away from self-overlap
+        pose = pose.clone()
+        pose[0, 22], pose[0, 28], pose[0, 18], pose[0, 12] = -0.4, 0.5, -0.8, -0.3
+    v = dummy.vertices(pose)[0].numpy()
+    f = dummy.faces.numpy()
+    lo, hi = v.min(0), v.max(0)
+    step = 0.015
+    grid = np.stack(np.meshgrid(*[np.arange(lo[k] + step / 2, hi[k], step) for k in range(3)], indexing="ij"), -1)
+    count = _inside_by_ray_parity(v, f, grid.reshape(-1, 3)).sum()
+    lattice = count * step**3
+    assert abs(float(dummy.volume(pose)[0]) - lattice) / lattice < 0.02

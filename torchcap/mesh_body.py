@@ -1,0 +1,279 @@
+"""The realistic dummy of the paper's section 4.4: 15 segments on spherical joints, one closed triangle mesh.
+
+World frame as in :mod:`torchcap.body` (metres, z up; the rest pose faces +x, its left is +y).
+The tree is rooted in the pelvis; trunk and thighs hang from the pelvis, head and upper arms
+from the trunk. Degrees of freedom, in parameter order (32 with the root's position)::
+
+    index  parameters                       segment          axes (in the parent's frame)   limits (rad)
+    0-2    root x, y, z (m)                 pelvis position
+    3-5    pelvis heading, tilt, roll       pelvis           z, y, x                        +-8 pi, +-0.6, +-0.5
+    6-8    trunk flexion, side bend, twist  trunk            y, x, z                        -0.5..1.6, +-0.6, +-0.8
+    9-11   head flexion, side, turn         head (and neck)  y, x, z                        -0.6..0.8, +-0.5, +-1.2
+    12-14  right upper arm y, x, z          right upper arm  y (swing), x (abduction), z    -3..1, -2.8..0.1, +-1.5
+    15-17  left upper arm y, x, z           left upper arm   y, x, z                        -3..1, -0.1..2.8, +-1.5
+    18-19  right elbow, forearm twist       right forearm    y (negative flexes), z         -2.6..0, +-1.5
+    20-21  left elbow, forearm twist        left forearm     y, z                           -2.6..0, +-1.5
+    (hands are rigid with the forearms)     right/left hand
+    22-24  right thigh y, x, z              right thigh      y (negative: forward), x, z    -2.2..0.6, -0.8..0.3, +-0.8
+    25-27  left thigh y, x, z               left thigh       y, x, z                        -2.2..0.6, -0.3..0.8, +-0.8
+    28     right knee                       right shank      y (positive flexes)            0..2.5
+    29     left knee                        left shank       y                              0..2.5
+    30     right ankle                      right foot       y                              -0.6..0.6
+    31     left ankle                       left foot        y                              -0.6..0.6
+
+The surface is the union of one solid per segment (capsules, ellipsoids, a box per foot)
+computed once in the rest pose with manifold3d (through trimesh): one closed, manifold
+triangle mesh. Skinning is *rigid*: every vertex is bound to the segment whose solid is
+nearest to it in the rest pose and moves with that segment. The mesh therefore stays closed
+in every posture (its topology never changes); near bent joints triangles stretch and may
+overlap, which the true volume (:meth:`MeshDummy.volume`) counts once only where they do not.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import torch
+
+from torchcap.rotations import axis_rotation
+
+N_PARAMS = 32
+DTYPE = torch.float64
+HEIGHT = 1.80
+
+
+@dataclass(frozen=True)
+class MeshSegment:
+    """One segment: its parent, the rest position of its joint, the end of its axis, and its joint's axes."""
+
+    name: str
+    parent: int
+    joint: tuple[float, float, float]
+    end: tuple[float, float, float]
+    axes: str
+    limits: tuple[tuple[float, float], ...]
+
+
+_H = 8 * math.pi
+SEGMENTS: tuple[MeshSegment, ...] = (
+    MeshSegment("pelvis", -1, (0.0, 0.0, 0.95), (0.0, 0.0, 1.02), "zyx", ((-_H, _H), (-0.6, 0.6), (-0.5, 0.5))),
+    MeshSegment("trunk", 0, (0.0, 0.0, 1.02), (0.0, 0.0, 1.46), "yxz", ((-0.5, 1.6), (-0.6, 0.6), (-0.8, 0.8))),
+    MeshSegment("head", 1, (0.0, 0.0, 1.46), (0.0, 0.0, 1.80), "yxz", ((-0.6, 0.8), (-0.5, 0.5), (-1.2, 1.2))),
+    MeshSegment("right upper arm", 1, (0.0, -0.20, 1.42), (0.0, -0.21, 1.12), "yxz", ((-3.0, 1.0), (-2.8, 0.1), (-1.5, 1.5))),
+    MeshSegment("left upper arm", 1, (0.0, 0.20, 1.42), (0.0, 0.21, 1.12), "yxz", ((-3.0, 1.0), (-0.1, 2.8), (-1.5, 1.5))),
+    MeshSegment("right forearm", 3, (0.0, -0.21, 1.12), (0.0, -0.21, 0.87), "yz", ((-2.6, 0.0), (-1.5, 1.5))),
+    MeshSegment("left forearm", 4, (0.0, 0.21, 1.12), (0.0, 0.21, 0.87), "yz", ((-2.6, 0.0), (-1.5, 1.5))),
+    MeshSegment("right hand", 5, (0.0, -0.21, 0.87), (0.0, -0.21, 0.70), "", ()),
+    MeshSegment("left hand", 6, (0.0, 0.21, 0.87), (0.0, 0.21, 0.70), "", ()),
+    MeshSegment("right thigh", 0, (0.0, -0.095, 0.92), (0.0, -0.095, 0.50), "yxz", ((-2.2, 0.6), (-0.8, 0.3), (-0.8, 0.8))),
+    MeshSegment("left thigh", 0, (0.0, 0.095, 0.92), (0.0, 0.095, 0.50), "yxz", ((-2.2, 0.6), (-0.3, 0.8), (-0.8, 0.8))),
+    MeshSegment("right shank", 9, (0.0, -0.095, 0.50), (0.0, -0.095, 0.085), "y", ((0.0, 2.5),)),
+    MeshSegment("left shank", 10, (0.0, 0.095, 0.50), (0.0, 0.095, 0.085), "y", ((0.0, 2.5),)),
+    MeshSegment("right foot", 11, (0.0, -0.095, 0.085), (0.20, -0.095, 0.02), "y", ((-0.6, 0.6),)),
+    MeshSegment("left foot", 12, (0.0, 0.095, 0.085), (0.20, 0.095, 0.02), "y", ((-0.6, 0.6),)),
+)
+SEGMENT_NAMES = tuple(s.name for s in SEGMENTS)
+N_SEGMENTS = len(SEGMENTS)
+
+
+def _param_slices() -> list[slice]:
+    out, k = [], 3
+    for seg in SEGMENTS:
+        out.append(slice(k, k + len(seg.axes)))
+        k += len(seg.axes)
+    assert k == N_PARAMS
+    return out
+
+
+PARAM_SLICES = _param_slices()
+
+
+@dataclass
+class MeshSkeleton:
+    """Forward kinematics of ``B`` postures: joint positions, segment rotations and axis end points."""
+
+    joints: torch.Tensor  # (B, 15, 3) world position of each segment's joint (its axis start)
+    rotations: torch.Tensor  # (B, 15, 3, 3) world rotation of each segment (identity at rest)
+    ends: torch.Tensor  # (B, 15, 3) world end of each segment's axis
+
+
+class MeshDummy:
+    """The 15-segment mesh dummy, 1.80 m tall; ``dummy(poses (B, 32))`` gives :class:`MeshSkeleton`."""
+
+    names = SEGMENT_NAMES
+
+    def __init__(self) -> None:
+        self.rest_joints = torch.tensor([s.joint for s in SEGMENTS], dtype=DTYPE)  # (15, 3)
+        self.rest_ends = torch.tensor([s.end for s in SEGMENTS], dtype=DTYPE)
+        lower, upper = [-10.0, -10.0, 0.0], [10.0, 10.0, 3.0]
+        for seg in SEGMENTS:
+            lower += [lo for lo, _ in seg.limits]
+            upper += [hi for _, hi in seg.limits]
+        self.lower_limits = torch.tensor(lower, dtype=DTYPE)
+        self.upper_limits = torch.tensor(upper, dtype=DTYPE)
+        self.lengths = (self.rest_ends - self.rest_joints).norm(dim=-1)  # (15,)
+
+    # --- postures -------------------------------------------------------------------------
+    def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0) -> torch.Tensor:
+        """The rest posture ``(32,)``: upright, arms hanging, feet flat on the floor."""
+        pose = torch.zeros(N_PARAMS, dtype=DTYPE)
+        pose[0], pose[1], pose[2] = float(position_xy[0]), float(position_xy[1]), SEGMENTS[0].joint[2]
+        pose[3] = heading
+        return pose
+
+    def clamp(self, poses: torch.Tensor) -> torch.Tensor:
+        """Project ``(B, 32)`` postures onto the joint limits."""
+        lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
+        return torch.maximum(torch.minimum(poses, hi), lo)
+
+    # --- kinematics ------------------------------------------------------------------------
+    def __call__(self, poses: torch.Tensor) -> MeshSkeleton:
+        return self.forward(poses)
+
+    def forward(self, poses: torch.Tensor) -> MeshSkeleton:
+        """Batched forward kinematics of ``(B, 32)`` postures."""
+        dtype = poses.dtype
+        b = poses.shape[0]
+        eye = torch.eye(3, dtype=dtype).expand(b, 3, 3)
+        joints_rest = self.rest_joints.to(dtype)
+        ends_rest = self.rest_ends.to(dtype)
+        rot, pos = [], []
+        for j, seg in enumerate(SEGMENTS):
+            local = eye
+            for k, axis in enumerate(seg.axes):
+                local = local @ axis_rotation(axis, poses[:, PARAM_SLICES[j].start + k])
+            if seg.parent < 0:
+                rot.append(local)
+                pos.append(poses[:, 0:3])
+            else:
+                parent_rot, parent_pos = rot[seg.parent], pos[seg.parent]
+                offset = joints_rest[j] - joints_rest[seg.parent]
+                rot.append(parent_rot @ local)
+                pos.append(parent_pos + parent_rot @ offset)
+        rotations = torch.stack(rot, 1)  # (B, 15, 3, 3)
+        joints = torch.stack(pos, 1)  # (B, 15, 3)
+        ends = joints + (rotations @ (ends_rest - joints_rest)[None, :, :, None])[..., 0]
+        return MeshSkeleton(joints, rotations, ends)
+
+    # --- surface ---------------------------------------------------------------------------
+    @cached_property
+    def rest_mesh(self):
+        """The closed rest-pose surface (``trimesh.Trimesh``), the union of the segments' solids."""
+        import trimesh
+
+        solids = [solid for j in range(N_SEGMENTS) for solid in _solids(j)]
+        mesh = trimesh.boolean.union([s for s, _ in solids], engine="manifold")
+        return mesh
+
+    @cached_property
+    def faces(self) -> torch.Tensor:
+        """``(F, 3)`` vertex indices of the surface's triangles (outward orientation)."""
+        return torch.tensor(np.asarray(self.rest_mesh.faces), dtype=torch.long)
+
+    @cached_property
+    def rest_vertices(self) -> torch.Tensor:
+        """``(V, 3)`` rest-pose vertex positions."""
+        return torch.tensor(np.asarray(self.rest_mesh.vertices), dtype=DTYPE)
+
+    @cached_property
+    def vertex_segments(self) -> torch.Tensor:
+        """``(V,)`` the segment each vertex is bound to: the one whose solid is nearest in the rest pose."""
+        v = self.rest_vertices.numpy()
+        best = np.full(len(v), np.inf)
+        seg = np.zeros(len(v), dtype=np.int64)
+        for j in range(N_SEGMENTS):
+            for _, sdf in _solids(j):
+                d = np.abs(sdf(v))
+                closer = d < best
+                best[closer], seg[closer] = d[closer], j
+        return torch.from_numpy(seg)
+
+    def vertices(self, poses: torch.Tensor) -> torch.Tensor:
+        """Posed surface vertices ``(B, V, 3)`` of ``(B, 32)`` postures (rigid skinning)."""
+        sk = self.forward(poses)
+        seg = self.vertex_segments
+        local = (self.rest_vertices.to(poses.dtype) - self.rest_joints.to(poses.dtype)[seg])  # (V, 3)
+        return (sk.rotations[:, seg] @ local[None, :, :, None])[..., 0] + sk.joints[:, seg]
+
+    def volume(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(B,)`` volume (m^3) enclosed by the posed surface (divergence theorem over the closed mesh)."""
+        v = self.vertices(poses.to(DTYPE))
+        f = self.faces
+        a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
+        return (a * torch.cross(b, c, dim=-1)).sum((-1, -2)) / 6.0
+
+
+def _capsule(a, b, radius):
+    """A capsule mesh from ``a`` to ``b`` and its exact SDF."""
+    import trimesh
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    axis = b - a
+    length = float(np.linalg.norm(axis))
+    mesh = trimesh.creation.capsule(height=length, radius=radius, count=[16, 10])
+    # trimesh's capsule runs along z from 0 to height
+    rot = trimesh.geometry.align_vectors([0, 0, 1], axis / length)
+    mesh.apply_transform(rot)
+    mesh.apply_translation(a)
+
+    def sdf(p):
+        t = np.clip(((p - a) @ axis) / (length * length), 0.0, 1.0)
+        return np.linalg.norm(p - (a + t[:, None] * axis), axis=1) - radius
+
+    return mesh, sdf
+
+
+def _ellipsoid(centre, semi):
+    """An ellipsoid mesh and an SDF approximation (exact on the surface's sign, scaled by the smallest axis)."""
+    import trimesh
+
+    centre, semi = np.asarray(centre, float), np.asarray(semi, float)
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    mesh.apply_scale(semi)
+    mesh.apply_translation(centre)
+
+    def sdf(p):
+        return (np.linalg.norm((p - centre) / semi, axis=1) - 1.0) * semi.min()
+
+    return mesh, sdf
+
+
+def _box(lo, hi):
+    """A box mesh and its exact SDF."""
+    import trimesh
+
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    mesh = trimesh.creation.box(extents=hi - lo)
+    mesh.apply_translation(0.5 * (lo + hi))
+
+    def sdf(p):
+        q = np.abs(p - 0.5 * (lo + hi)) - 0.5 * (hi - lo)
+        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+
+    return mesh, sdf
+
+
+def _solids(j: int) -> list:
+    """The rest-pose solids ``(mesh, sdf)`` of segment ``j``."""
+    seg = SEGMENTS[j]
+    name, (jx, jy, jz), (ex, ey, ez) = seg.name, seg.joint, seg.end
+    if name == "pelvis":
+        return [_ellipsoid((0.0, 0.0, 0.97), (0.11, 0.17, 0.10))]
+    if name == "trunk":
+        return [_ellipsoid((0.0, 0.0, 1.25), (0.115, 0.175, 0.25))]
+    if name == "head":
+        return [_capsule((0.0, 0.0, 1.44), (0.0, 0.0, 1.60), 0.05), _ellipsoid((0.01, 0.0, 1.68), (0.10, 0.085, 0.12))]
+    if "upper arm" in name:
+        return [_capsule((jx, jy, jz), (ex, ey, ez), 0.045)]
+    if "forearm" in name:
+        return [_capsule((jx, jy, jz), (ex, ey, ez), 0.037)]
+    if "hand" in name:
+        return [_ellipsoid((0.0, jy, 0.80), (0.03, 0.045, 0.085))]
+    if "thigh" in name:
+        return [_capsule((jx, jy, jz), (ex, ey, ez), 0.07)]
+    if "shank" in name:
+        return [_capsule((jx, jy, jz), (ex, ey, ez), 0.05)]
+    return [_box((-0.05, jy - 0.045, 0.0), (0.21, jy + 0.045, 0.085))]  # foot, sole on the floor
