@@ -29,16 +29,7 @@ def _positive_size(text: str) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    _render_layout(args)
-    return 0
-
-
-def _render_layout(args: argparse.Namespace, keep: bool = False):
-    """Render a motion into the layout of :mod:`torchcap.io` and print a summary.
-
-    Returns the postures ``(T, 32)``, the ``T`` rigs, the true volumes ``(T,)`` and, with ``keep``, the
-    silhouettes ``(T, C, H, W)``.
-    """
+    """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
     from torchcap import rigs as rig_presets
     from torchcap.body import SimpleDummy
     from torchcap.calibration import write_calibration
@@ -69,13 +60,11 @@ def _render_layout(args: argparse.Namespace, keep: bool = False):
         (out / "masks" / name).mkdir(exist_ok=True)
     start = time.perf_counter()
     seconds = 0.0
-    pixels, kept = [], []
+    pixels = []
     for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
         t0 = time.perf_counter()
         sil = render(body, poses[i:i + 8], rigs[i:i + 8])
         seconds += time.perf_counter() - t0
-        if keep:
-            kept.append(sil)
         for k in range(sil.shape[0]):
             for c, name in enumerate(rigs[0].names):
                 w, h = (int(s) for s in rigs[i + k].sizes[c])
@@ -89,7 +78,7 @@ def _render_layout(args: argparse.Namespace, keep: bool = False):
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
-    return poses, rigs, volume, (torch.cat(kept) if keep else None)
+    return 0
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
