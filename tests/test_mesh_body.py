@@ -125,3 +125,17 @@ def test_volume_matches_a_lattice_count(dummy, which):
     count = _inside_by_ray_parity(v, f, grid.reshape(-1, 3)).sum()
     lattice = count * step**3
     assert abs(float(dummy.volume(pose)[0]) - lattice) / lattice < 0.02
+
+
+def test_vertex_error_hand_checked(dummy):
+    from torchcap.mesh_body import vertex_error
+
+    pose = dummy.standing_pose()[None]
+    moved = pose.clone()
+    moved[0, 0] += 0.010  # 10 mm along x: every vertex moves 10 mm
+    assert torch.allclose(vertex_error(dummy, pose, moved), torch.tensor([10.0], dtype=torch.float64), atol=1e-9)
+    turned = pose.clone()
+    turned[0, 3] = math.pi  # half a turn about the vertical through the root: each vertex moves 2 r
+    r = (dummy.rest_vertices[:, :2] - pose[0, :2]).norm(dim=-1)
+    assert torch.allclose(vertex_error(dummy, pose, turned), 2000.0 * r.mean()[None], atol=1e-9)
+    assert float(vertex_error(dummy, pose, pose)[0]) == 0.0

@@ -277,3 +277,11 @@ def _solids(j: int) -> list:
     if "shank" in name:
         return [_capsule((jx, jy, jz), (ex, ey, ez), 0.05)]
     return [_box((-0.05, jy - 0.045, 0.0), (0.21, jy + 0.045, 0.085))]  # foot, sole on the floor
+
+
+def vertex_error(dummy: MeshDummy, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+    """The paper's error for the mesh dummy (section 4.4): mean distance (mm) between corresponding vertices
+    of the true and recovered surfaces, ``(T,)`` for postures ``(T, 32)``."""
+    a = dummy.vertices(true_poses.to(DTYPE))
+    b = dummy.vertices(fitted_poses.to(DTYPE))
+    return 1000.0 * (a - b).norm(dim=-1).mean(-1)
