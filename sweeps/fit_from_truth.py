@@ -6,8 +6,6 @@ This deliberately starts from the truth, so it measures the bias of an objective
 minimum lies from the true posture), not capture accuracy; nothing in torchcap's capture path does this.
 """
 
-import torch
-
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
 from torchcap.carve import carve

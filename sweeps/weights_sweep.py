@@ -8,8 +8,6 @@ Walk, P1+top, 50 and 35 mm, paper objective; each candidate weight set tracks th
 import argparse
 from pathlib import Path
 
-import torch
-
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
 from torchcap.carve import carve

@@ -3,7 +3,7 @@ import itertools
 import pytest
 import torch
 
-from torchcap.cameras import (DTYPE, RigBatch, distort, look_at_rotation, make_rig, nearest_pixel, pixel_rays, project,
+from torchcap.cameras import (DTYPE, RigBatch, distort, make_rig, nearest_pixel, pixel_rays, project,
                               undistort)
 from torchcap.rotations import is_rotation, matrix_to_rodrigues, rodrigues_to_matrix
 from torchcap.testing import random_rig

@@ -1,7 +1,6 @@
 """Batched fitting: independence of rows, per-row stopping, limits, finite gradients, and the no-truth guard."""
 
 import inspect
-import shutil
 
 import pytest
 import torch
@@ -100,7 +99,7 @@ def test_converged_rows_stop_while_others_continue(walk):
     near = fit(body, poses[:1], make_targets([hulls[0]]), config).poses  # already fitted
     far = poses[:1].clone()
     far[0, 0] += 0.06
-    far[0, param := 6 + 2 * 9] -= 0.3  # left thigh swung
+    far[0, 6 + 2 * 9] -= 0.3  # left thigh swung
     result = fit(body, torch.cat([near, far]), make_targets([hulls[0], hulls[0]]), config)
     assert result.iterations[0] < result.iterations[1]
     assert torch.allclose(result.poses[0], near[0], atol=0.02)

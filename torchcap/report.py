@@ -11,7 +11,6 @@ Agg backend.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 
@@ -172,7 +171,6 @@ def _summary_section(motion, objective, group, body_name):
 
 def _volume_section(out, plt, motion, by_motion):
     one = by_motion[by_motion["objective"] == by_motion["objective"].iloc[0]]  # hulls do not depend on the objective
-    configs = _configs(one)
     rows = []
     for c, g in one.groupby(CONFIG, sort=False):
         r = g["volume_ratio"].to_numpy(float)
