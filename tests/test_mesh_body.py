@@ -139,3 +139,15 @@ def test_vertex_error_hand_checked(dummy):
     r = (dummy.rest_vertices[:, :2] - pose[0, :2]).norm(dim=-1)
     assert torch.allclose(vertex_error(dummy, pose, turned), 2000.0 * r.mean()[None], atol=1e-9)
     assert float(vertex_error(dummy, pose, pose)[0]) == 0.0
+
+
+def test_every_segment_axis_lies_inside_the_surface(dummy):
+    """The solids sit on their segments: points along every axis, in the rest pose and posed, are inside the mesh."""
+    pose = dummy.standing_pose()[None].clone()
+    pose[0, 22], pose[0, 28], pose[0, 18], pose[0, 12] = -0.4, 0.5, -0.8, -0.3
+    for p in (dummy.standing_pose()[None], pose):
+        sk = dummy(p)
+        t = torch.linspace(0.1, 0.9, 5, dtype=torch.float64)[:, None, None]
+        pts = (sk.joints[0] + t * (sk.ends[0] - sk.joints[0])).reshape(-1, 3).numpy()
+        inside = _inside_by_ray_parity(dummy.vertices(p)[0].numpy(), dummy.faces.numpy(), pts)
+        assert inside.all(), f"{(~inside).sum()} axis points outside the surface"

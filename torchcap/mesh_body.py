@@ -23,8 +23,9 @@ from the trunk. Degrees of freedom, in parameter order (32 with the root's posit
 
 The surface is the union of one solid per segment (capsules, ellipsoids, a box per foot)
 computed once in the rest pose with manifold3d (through trimesh): one closed, manifold
-triangle mesh. Skinning is *rigid*: every vertex is bound to the segment whose solid is
-nearest to it in the rest pose and moves with that segment. The mesh therefore stays closed
+triangle mesh. Skinning is *rigid*: every vertex is bound to the segment whose solid's mesh
+is nearest to it in the rest pose (seam vertices, on two solids, to the parent) and moves
+with that segment. The mesh therefore stays closed
 in every posture (its topology never changes); near bent joints triangles stretch and may
 overlap, which the true volume (:meth:`MeshDummy.volume`) counts once only where they do not.
 """
@@ -180,16 +181,27 @@ class MeshDummy:
 
     @cached_property
     def vertex_segments(self) -> torch.Tensor:
-        """``(V,)`` the segment each vertex is bound to: the one whose solid is nearest in the rest pose."""
-        v = self.rest_vertices.numpy()
-        best = np.full(len(v), np.inf)
-        seg = np.zeros(len(v), dtype=np.int64)
+        """``(V,)`` the segment each vertex is bound to: the one whose solid's mesh is nearest in the rest pose.
+
+        Vertices where two solids meet lie on both meshes; they are bound to the one nearer the root
+        (the parent), so a limb's seam ring moves with the segment it hangs from.
+        """
+        import trimesh
+
+        v = np.asarray(self.rest_mesh.vertices)
+        dist = np.full((N_SEGMENTS, len(v)), np.inf)
         for j in range(N_SEGMENTS):
-            for _, sdf in _solids(j):
-                d = np.abs(sdf(v))
-                closer = d < best
-                best[closer], seg[closer] = d[closer], j
-        return torch.from_numpy(seg)
+            for solid, _ in _solids(j):
+                tri = np.asarray(solid.triangles)  # (F, 3, 3)
+                for start in range(0, len(v), 256):
+                    pts = v[start:start + 256]
+                    pairs_p = np.repeat(pts, len(tri), axis=0)
+                    pairs_t = np.tile(tri, (len(pts), 1, 1))
+                    closest = trimesh.triangles.closest_point(pairs_t, pairs_p)
+                    d = np.linalg.norm(closest - pairs_p, axis=1).reshape(len(pts), len(tri)).min(1)
+                    dist[j, start:start + 256] = np.minimum(dist[j, start:start + 256], d)
+        near = dist <= dist.min(0, keepdims=True) + 1e-7  # segments are numbered parents first
+        return torch.from_numpy(near.argmax(0).astype(np.int64))
 
     def vertices(self, poses: torch.Tensor) -> torch.Tensor:
         """Posed surface vertices ``(B, V, 3)`` of ``(B, 32)`` postures (rigid skinning)."""
@@ -214,10 +226,10 @@ def _capsule(a, b, radius):
     axis = b - a
     length = float(np.linalg.norm(axis))
     mesh = trimesh.creation.capsule(height=length, radius=radius, count=[16, 10])
-    # trimesh's capsule runs along z from 0 to height
+    # trimesh's capsule is centred on the origin, along z, with its sphere centres at +-height / 2
     rot = trimesh.geometry.align_vectors([0, 0, 1], axis / length)
     mesh.apply_transform(rot)
-    mesh.apply_translation(a)
+    mesh.apply_translation(0.5 * (a + b))
 
     def sdf(p):
         t = np.clip(((p - a) @ axis) / (length * length), 0.0, 1.0)
