@@ -165,9 +165,12 @@ class MeshDummy:
         """The closed rest-pose surface (``trimesh.Trimesh``), the union of the segments' solids."""
         import trimesh
 
-        solids = [solid for j in range(N_SEGMENTS) for solid in _solids(j)]
-        mesh = trimesh.boolean.union([s for s, _ in solids], engine="manifold")
-        return mesh
+        return trimesh.boolean.union([m for meshes in self.solids for m in meshes], engine="manifold")
+
+    @cached_property
+    def solids(self) -> list:
+        """Per segment, the rest-pose solid meshes its surface is made of."""
+        return [_solids(j) for j in range(N_SEGMENTS)]
 
     @cached_property
     def faces(self) -> torch.Tensor:
@@ -190,8 +193,8 @@ class MeshDummy:
 
         v = np.asarray(self.rest_mesh.vertices)
         dist = np.full((N_SEGMENTS, len(v)), np.inf)
-        for j in range(N_SEGMENTS):
-            for solid, _ in _solids(j):
+        for j, meshes in enumerate(self.solids):
+            for solid in meshes:
                 tri = np.asarray(solid.triangles)  # (F, 3, 3)
                 for start in range(0, len(v), 256):
                     pts = v[start:start + 256]
@@ -219,7 +222,7 @@ class MeshDummy:
 
 
 def _capsule(a, b, radius):
-    """A capsule mesh from ``a`` to ``b`` and its exact SDF."""
+    """A capsule mesh from ``a`` to ``b``."""
     import trimesh
 
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -230,46 +233,32 @@ def _capsule(a, b, radius):
     rot = trimesh.geometry.align_vectors([0, 0, 1], axis / length)
     mesh.apply_transform(rot)
     mesh.apply_translation(0.5 * (a + b))
-
-    def sdf(p):
-        t = np.clip(((p - a) @ axis) / (length * length), 0.0, 1.0)
-        return np.linalg.norm(p - (a + t[:, None] * axis), axis=1) - radius
-
-    return mesh, sdf
+    return mesh
 
 
 def _ellipsoid(centre, semi):
-    """An ellipsoid mesh and an SDF approximation (exact on the surface's sign, scaled by the smallest axis)."""
+    """An ellipsoid mesh."""
     import trimesh
 
     centre, semi = np.asarray(centre, float), np.asarray(semi, float)
     mesh = trimesh.creation.icosphere(subdivisions=2)
     mesh.apply_scale(semi)
     mesh.apply_translation(centre)
-
-    def sdf(p):
-        return (np.linalg.norm((p - centre) / semi, axis=1) - 1.0) * semi.min()
-
-    return mesh, sdf
+    return mesh
 
 
 def _box(lo, hi):
-    """A box mesh and its exact SDF."""
+    """A box mesh."""
     import trimesh
 
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     mesh = trimesh.creation.box(extents=hi - lo)
     mesh.apply_translation(0.5 * (lo + hi))
-
-    def sdf(p):
-        q = np.abs(p - 0.5 * (lo + hi)) - 0.5 * (hi - lo)
-        return np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
-
-    return mesh, sdf
+    return mesh
 
 
 def _solids(j: int) -> list:
-    """The rest-pose solids ``(mesh, sdf)`` of segment ``j``."""
+    """The rest-pose solid meshes of segment ``j``."""
     seg = SEGMENTS[j]
     name, (jx, jy, jz), (ex, ey, ez) = seg.name, seg.joint, seg.end
     if name == "pelvis":

@@ -54,6 +54,13 @@ def _gait(phase: torch.Tensor, hip: float, knee_swing: float, arm: float, elbow:
     return poses
 
 
+def _straight_path(poses: torch.Tensor, t: torch.Tensor, start, end) -> None:
+    """Root moved from ``start`` to ``end`` (m) over times ``t`` in [0, 1), facing along the line (in place)."""
+    a, b = torch.tensor(start, dtype=DTYPE), torch.tensor(end, dtype=DTYPE)
+    poses[:, 0:2] = a + t[:, None] * (b - a)
+    poses[:, HEADING] = math.atan2(end[1] - start[1], end[0] - start[0])
+
+
 @dataclass(frozen=True)
 class WalkParams:
     frames: int = 42  #: one gait cycle
@@ -66,9 +73,7 @@ class WalkParams:
 def walk(dummy: MeshDummy, params: WalkParams = WalkParams()) -> torch.Tensor:
     t = torch.arange(params.frames, dtype=DTYPE) / params.frames
     poses = _gait(2 * math.pi * t, params.hip, 1.0, params.arm, 0.25, 0.04)
-    start, end = torch.tensor(params.start, dtype=DTYPE), torch.tensor(params.end, dtype=DTYPE)
-    poses[:, 0:2] = start + t[:, None] * (end - start)
-    poses[:, HEADING] = math.atan2(params.end[1] - params.start[1], params.end[0] - params.start[0])
+    _straight_path(poses, t, params.start, params.end)
     poses[:, 2] = floor_height(dummy, poses)
     return poses
 
@@ -106,9 +111,7 @@ def run(dummy: MeshDummy, params: RunParams = RunParams()) -> torch.Tensor:
     t = torch.arange(params.frames, dtype=DTYPE) / params.frames
     phase = 2 * math.pi * params.cycles * t
     poses = _gait(phase, params.hip, 1.5, 0.45, 1.0, 0.15)
-    start, end = torch.tensor(params.start, dtype=DTYPE), torch.tensor(params.end, dtype=DTYPE)
-    poses[:, 0:2] = start + t[:, None] * (end - start)
-    poses[:, HEADING] = math.atan2(params.end[1] - params.start[1], params.end[0] - params.start[0])
+    _straight_path(poses, t, params.start, params.end)
     poses[:, 2] = floor_height(dummy, poses) + params.flight * torch.sin(2 * phase - 1.0).clamp_min(0)
     return poses
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 
@@ -216,3 +217,9 @@ def initial_heading(name: str, frame: int = 0) -> float:
     nothing else.
     """
     return float(motion(name)[frame, 3])
+
+
+@lru_cache(maxsize=None)
+def motion_length(name: str) -> int:
+    """Frames of a built-in motion (generated once per name)."""
+    return motion(name).shape[0]

@@ -20,6 +20,7 @@ import torch
 
 from torchcap.body import SEGMENT_NAMES, parameter_names
 from torchcap.errors import TorchcapError
+from torchcap.motions import motion_length
 from torchcap.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
 
 STAT_LABELS = {"mean": "Mean", "std": "Standard deviation", "variance": "Variance", "min": "Minimum", "max": "Maximum"}
@@ -133,17 +134,11 @@ def write_report(out: str | Path) -> Path:
     return path
 
 
-def _motion_length(name: str) -> int:
-    from torchcap.motions import motion
-
-    return motion(name).shape[0]
-
-
 def _summary_section(motion, objective, group, body_name):
     configs = _configs(group)
     header = ["statistic"] + [_label(r, v) for r, v in configs]
     ours = {c: _stats(g["posture_error_mm"].to_numpy(float)) for c, g in group.groupby(CONFIG, sort=False)}
-    complete = group["frame"].nunique() == _motion_length(motion)  # the paper's statistics are over whole sequences
+    complete = group["frame"].nunique() == motion_length(motion)  # the paper's statistics are over whole sequences
     paper = {c: published(motion, c[0], c[1], body_name) if complete else None for c in configs}
     rows = []
     for stat in STATS:
@@ -235,7 +230,7 @@ def _parts_section(out, plt, motion, objective, group, body_name):
     fig.tight_layout()
     _save(plt, fig, out / name, dpi=80)
     rows = [[_label(*c)] + [f"{v:.1f}" for v in means[i]] for i, c in enumerate(configs)]
-    complete = group["frame"].nunique() == _motion_length(motion)
+    complete = group["frame"].nunique() == motion_length(motion)
     for c in configs:
         table2 = published_parts(motion, c[0], c[1], body_name) if complete else None
         if table2:

@@ -51,6 +51,7 @@ import torch
 from torchcap.body import SEGMENT_NAMES, parameter_names
 from torchcap.errors import TorchcapError
 from torchcap.fit import OBJECTIVES, FitConfig
+from torchcap.motions import motion_length
 
 BODIES = ("simple",)
 
@@ -192,8 +193,8 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
         if not isinstance(raw.get(key, ""), str):
             _fail(where, key, "must be a string")
     for name in motions:
-        if not _frame_ids(frames, _motion_length(name)):
-            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({_motion_length(name)} frames)")
+        if not _frame_ids(frames, motion_length(name)):
+            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(name)} frames)")
     from torchcap.rigs import STUDIO_BOUNDS
 
     for spec in rigs:
@@ -327,14 +328,7 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
 
 def frame_count(config: SweepConfig, motion_name: str) -> int:
     """Frames of ``motion_name`` that the sweep fits."""
-    return len(_frame_ids(config.frames, _motion_length(motion_name)))
-
-
-def _motion_length(name: str) -> int:
-    from torchcap.body import SimpleDummy
-    from torchcap.motions import motion
-
-    return motion(name, SimpleDummy()).shape[0]
+    return len(_frame_ids(config.frames, motion_length(motion_name)))
 
 
 def _frame_ids(frames: str | None, length: int) -> list[int]:
@@ -730,7 +724,7 @@ def summary_table(table: pd.DataFrame) -> pd.DataFrame:
     keys = ["motion", "rig", "voxel_mm", "objective"]
     for (m, r, v, o), g in table.groupby(keys, sort=False):
         e = g["posture_error_mm"].to_numpy(dtype=float)
-        paper = published(m, r, v) if len(g) == _motion_length(m) else None  # published over whole sequences
+        paper = published(m, r, v) if len(g) == motion_length(m) else None  # published over whole sequences
         rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
                      "paper_mean": paper["mean"] if paper else float("nan"),
