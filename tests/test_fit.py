@@ -205,7 +205,11 @@ def test_config_validation():
     with pytest.raises(TorchcapError, match="objective"):
         FitConfig(objective="magic").validate()
     with pytest.raises(TorchcapError, match="weights"):
-        FitConfig(weights=(1.0,) * 3).validate()
+        FitConfig(weights=(1.0, -1.0)).validate()
+    body = SimpleDummy()
+    points = torch.zeros(1, 4, 3, dtype=torch.float64)
+    with pytest.raises(TorchcapError, match="14 positive numbers"):
+        Objective(body, FitTargets(points, torch.ones(1, 4, dtype=torch.bool)), FitConfig(weights=(1.0,) * 3).resolved())
 
 
 def test_step_defaults_per_objective():

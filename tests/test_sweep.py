@@ -132,7 +132,7 @@ def test_calibration_file_rig_equals_preset(tmp_path):
     (lambda s: s.replace("max_iterations = 40", "max_iterations = 4.5"), "key 'fit.max_iterations'"),
     (lambda s: s.replace("max_iterations = 40", "rel_tol = -1"), "rel_tol"),
     (lambda s: s.replace('frames = "0:3"', 'frames = 3'), "key 'frames'"),
-    (lambda s: s.replace('title = "small"', 'body = "mesh"'), "key 'body'"),
+    (lambda s: s.replace('title = "small"', 'body = "smpl"'), "key 'body'"),
     (lambda s: 'bounds = [0, 0, 0, 1, 1]\n' + s, "key 'bounds'"),
     (lambda s: s.replace("[fit]", "[run]\nrows_per_task = -1\n[fit]"), "key 'run.rows_per_task'"),
     (lambda s: s.replace('motions = ["walk"]', ""), "missing key 'motions'"),

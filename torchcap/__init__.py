@@ -4,6 +4,9 @@ The pipeline, one module per stage::
 
     motions -> body -> cameras/rigs -> silhouettes -> carve -> fit -> metrics -> sweep -> report
 
+with a second body beside the first: ``mesh_body`` (its ``mesh_motions``, ``mesh_render``,
+``mesh_distances``); ``bodies`` names both.
+
 Conventions used throughout (each is defined once, in the module named):
 
 * World frame (:mod:`torchcap.body`): metres, z up, floor at z = 0. The active
@@ -22,7 +25,7 @@ Batch letters in shape docstrings:
 * ``C`` cameras
 * ``T`` frames
 * ``N`` points
-* ``J`` segments (14 for the simple dummy)
+* ``J`` segments (14 for the simple dummy, 15 for the mesh dummy)
 * ``H x W`` image height and width
 * ``X x Y x Z`` voxels along x, y, z
 """
@@ -31,6 +34,7 @@ from torchcap import metrics
 from torchcap.body import SimpleDummy
 from torchcap.cameras import Rig, RigBatch, project
 from torchcap.errors import TorchcapError
+from torchcap.mesh_body import MeshDummy
 
-__all__ = ["SimpleDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
+__all__ = ["SimpleDummy", "MeshDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
 __version__ = "0.1.0"

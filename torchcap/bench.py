@@ -116,6 +116,46 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
     return "\n".join(rows)
 
 
+def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objectives=("paper", "improved")) -> str:
+    """The mesh dummy: render time per posture (5 cameras, 512 x 512), and fit time per (row, frame) tracking
+    the first ``frames`` frames of its walk with the three Table 4 voxel sizes as one batch of rows."""
+    from torchcap.fit import FitConfig, capture, make_targets
+    from torchcap.mesh_body import MeshDummy, vertex_error
+    from torchcap.mesh_motions import motion as mesh_motion
+
+    body = MeshDummy()
+    poses = mesh_motion("walk", body)
+    rig = preset("P1+top")
+    render(body, poses[:1], rig)
+    single = [_median_ms(lambda f=f: render(body, poses[f:f + 1], rig), repeats) for f in range(0, 42, 7)]
+    batch = _median_ms(lambda: render(body, poses[:16], rig), repeats) / 16
+    lines = ["| what | ms per posture (5 cameras, 512x512) |", "| --- | --- |",
+             f"| render, one posture per call (median over 6 frames) | {statistics.median(single):.0f} |",
+             f"| render, 16 postures per call | {batch:.0f} |", ""]
+    sils = render(body, poses[:frames], rig)
+    grids = [VoxelGrid.from_bounds(voxel_size=mm / 1000) for mm in voxels_mm]
+    rigs = RigBatch.stack([rig] * frames)
+    hulls = carve(sils, rigs, grids)  # frame-major: frame f, grid g at f * G + g
+    per_frame = [hulls[f * len(grids):(f + 1) * len(grids)] for f in range(frames)]
+    one = RigBatch.stack([rig])
+    lines += [f"| objective | fit ms per (row, frame), median over frames {1}-{frames - 1} | iterations per frame (mean) "
+              "| vertex error (mm), " + ", ".join(f"{mm} mm" for mm in voxels_mm) + " |", "| --- | --- | --- | --- |"]
+    for objective in objectives:
+        def targets(objective=objective):
+            for f in range(frames):
+                if objective == "improved":
+                    yield make_targets(per_frame[f], sils[f:f + 1], one, [0] * len(grids))
+                else:
+                    yield make_targets(per_frame[f])
+
+        result = capture(body, targets(), float(poses[0, 3]), FitConfig(objective=objective))
+        ms = statistics.median(result.fit_ms[1:]) / len(grids)
+        errors = [float(vertex_error(body, poses[:frames], result.poses[:, g]).mean()) for g in range(len(grids))]
+        lines.append(f"| {objective} | {ms:.0f} | {result.iterations[1:].double().mean():.0f} | "
+                     + ", ".join(f"{e:.1f}" for e in errors) + " |")
+    return "\n".join(lines)
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark."""
     existing: dict[str, str] = {}
@@ -139,4 +179,4 @@ def write_report(sections: dict[str, str], path: Path) -> None:
     path.write_text("\n".join(text))
 
 
-BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit}
+BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh}

@@ -31,14 +31,12 @@ def _positive_size(text: str) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
     from torchcap import rigs as rig_presets
-    from torchcap.body import SimpleDummy
+    from torchcap.bodies import make, motion, true_volume
     from torchcap.calibration import write_calibration
     from torchcap.io import frame_name, parse_frames, write_mask, write_poses
-    from torchcap.motions import motion
     from torchcap.silhouettes import render
-    from torchcap.volume import union_volume
 
-    body = SimpleDummy()
+    body = make(args.body)
     poses = motion(args.motion, body)
     frame_ids = list(range(poses.shape[0]))
     sel = parse_frames(args.frames)
@@ -55,7 +53,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         (out / "calibration").mkdir(exist_ok=True)
         for f, rig in zip(frame_ids, rigs):
             write_calibration(rig, out / "calibration" / f"{frame_name(f)}.toml")
-    write_poses(poses, out / "poses.csv", frame_ids)
+    write_poses(poses, out / "poses.csv", frame_ids, body=args.body)
     for name in rigs[0].names:
         (out / "masks" / name).mkdir(exist_ok=True)
     start = time.perf_counter()
@@ -71,9 +69,9 @@ def cmd_render(args: argparse.Namespace) -> int:
                 write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
         pixels.append(sil.sum((2, 3)).to(torch.float64))
     total = time.perf_counter() - start
-    volume = union_volume(body, poses)
+    volume = true_volume(body, poses)
     pix = torch.cat(pixels)
-    print(f"rendered {args.motion}: {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
+    print(f"rendered {args.motion} ({args.body} body): {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
           f"at {args.size[0]}x{args.size[1]} into {out}")
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
@@ -82,15 +80,21 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
-    from torchcap.body import SimpleDummy
-    from torchcap.mesh import posture_mesh
-    from torchcap.motions import motion
+    from torchcap.bodies import make, motion
 
-    body = SimpleDummy()
+    body = make(args.body)
     poses = motion(args.motion, body)
     if not 0 <= args.frame < poses.shape[0]:
         raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
-    mesh = posture_mesh(body, poses[args.frame])
+    if args.body == "mesh":
+        import trimesh
+
+        mesh = trimesh.Trimesh(body.vertices(poses[args.frame:args.frame + 1])[0].numpy(), body.faces.numpy(),
+                               process=False)
+    else:
+        from torchcap.mesh import posture_mesh
+
+        mesh = posture_mesh(body, poses[args.frame])
     mesh.export(args.out)
     print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles")
     return 0
@@ -197,7 +201,7 @@ def _add_carve(sub) -> None:
 def cmd_capture(args: argparse.Namespace) -> int:
     import math
 
-    from torchcap.body import SimpleDummy, parameter_names
+    from torchcap.bodies import make, parameter_names
     from torchcap.cameras import RigBatch
     from torchcap.carve import carve
     from torchcap.fit import FitConfig, capture, make_targets
@@ -206,7 +210,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     config = FitConfig(objective=args.objective)
     config.validate()
     grid, rig0, masks_dir, frames, rigs = _read_layout(args)
-    body = SimpleDummy()
+    body = make(args.body)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
 
@@ -223,7 +227,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                 yield make_targets([hull])
 
     with out.open("w") as handle:  # rows are written as frames finish: an error later loses nothing
-        handle.write(",".join(["frame"] + parameter_names()) + "\n")
+        handle.write(",".join(["frame"] + parameter_names(args.body)) + "\n")
 
         def write(t, fitted, _ms):
             handle.write(",".join([str(frames[t])] + [f"{v:.9g}" for v in fitted.poses[0].tolist()]) + "\n")
@@ -246,6 +250,7 @@ def _add_capture(sub) -> None:
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
     p.add_argument("--objective", choices=OBJECTIVES, default="paper")
+    _add_body_argument(p)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_capture)
 
@@ -296,7 +301,10 @@ def _print_summary(table) -> None:
     shown = summary[["motion", "rig", "voxel_mm", "objective", "frames", "mean", "std", "min", "max", "paper_mean",
                      "volume_ratio", "iterations", "fit_ms"]].rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
     shown["voxel_mm"] = shown["voxel_mm"].map(lambda v: f"{v:g}")
-    print("posture error (mm) per configuration; 'paper' is the published mean where the paper ran it")
+    from torchcap.sweep import error_column
+
+    measure = error_column(table).replace("_mm", "").replace("_", " ")
+    print(f"{measure} (mm) per configuration; 'paper' is the published mean where the paper ran it")
     print(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}", na_rep="-"))
 
 
@@ -400,6 +408,14 @@ def _add_demo(sub) -> None:
 # --- parser -----------------------------------------------------------------------------------
 
 
+def _add_body_argument(p) -> None:
+    from torchcap.bodies import BODIES
+
+    p.add_argument("--body", choices=BODIES, default="simple",
+                   help="the dummy: simple (14 segments, the paper's first model) or mesh (15 segments, a triangle "
+                        "surface, section 4.4)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from torchcap.motions import MOTIONS
 
@@ -413,12 +429,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"))
     p.add_argument("--frames", help="frame range a:b (b excluded)")
+    _add_body_argument(p)
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("mesh", help="export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)")
     p.add_argument("--motion", required=True, choices=list(MOTIONS))
     p.add_argument("--frame", type=int, default=0)
     p.add_argument("--out", required=True)
+    _add_body_argument(p)
     p.set_defaults(func=cmd_mesh)
 
     _add_carve(sub)

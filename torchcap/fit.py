@@ -41,12 +41,15 @@ from functools import lru_cache
 import numpy as np
 import torch
 
-from torchcap.body import SimpleDummy, Skeleton
+from torchcap.bodies import name_of
+from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project
 from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_rows,
                                  trunk_sdf)
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
+from torchcap.mesh_body import MeshDummy, MeshSkeleton
+from torchcap.mesh_distances import face_sq_distance, field_sq_distance_all, nearest_patch_face
 
 OBJECTIVES = ("paper", "axis", "improved")
 
@@ -59,8 +62,34 @@ STEP_DEFAULTS = {"paper": (0.015, 0.98), "axis": (0.015, 0.98), "improved": (0.0
 #: previous frame only, and its objective does not gain (walk, P1+top, 50 mm: 14.9 either way; gymnastics
 #: 19.8 -> 21.6 mm); the improved objective does (walk 6.2 -> 5.5, gymnastics 13.6 -> 9.2, run 35.7 -> 27.9 mm).
 PREDICT_DEFAULTS = {"paper": False, "axis": False, "improved": True}
+#: The mesh dummy's are the same: its improved objective needs the prediction where limbs move fast
+#: (gymnastics, P1+top, 35 mm: vertex error 15.1 mm with it, 27.7 without, where the arms rise 0.29 rad per
+#: frame) and does not lose by it on the walk (45 / 35 / 25 mm: 10.3 / 11.2 / 11.6 with, 11.2 / 11.1 / 10.8
+#: without), at 1.3 times the time. The paper's objective keeps the paper's rule (start from the previous
+#: frame only), which costs it the gymnastics (38.9 mm; 22.6 with the prediction).
+MESH_PREDICT_DEFAULTS = {"paper": False, "axis": False, "improved": True}
 
-#: Segment weights w_j, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and 35 mm).
+#: The mesh dummy's first frame is fitted from the standing posture and from it with both elbows (parameters
+#: 18 and 20) flexed by this angle, keeping the lower objective (:func:`_candidates`).
+MESH_FIRST_ELBOWS, MESH_FIRST_ELBOW_FLEX = (18, 20), -1.2
+
+#: Adam's ``eps`` per body and objective. Adam scales every parameter's step to about ``lr`` whatever its
+#: gradient, so directions the objective barely determines (the mesh dummy's twists about the axes of its
+#: near-symmetric capsules, and its pelvis heading against its trunk twist) wander by full steps driven by
+#: voxel noise; an ``eps`` near the gradients' scale shrinks those steps only. Found on the mesh walk (42
+#: frames, P1+top, vertex error at 45 / 35 / 25 mm): paper objective 18.5 / 21.3 / 20.9 mm at 1e-8,
+#: 17.6 / 19.1 / 18.4 at 1e-5, 17.0 / 17.0 / 16.4 at 1e-4, 15.6 / 15.3 / 15.2 at 1e-3, 22.3 / 22.0 / 21.6 at
+#: 1e-2; improved 15.7 / 16.1 / 15.7 at 1e-8, 10.3 / 11.2 / 11.6 at 1e-4, 10.9 / 11.8 / 9.7 at 1e-3. The
+#: simple dummy does not gain (walk, P1+top, 50 mm, paper objective: 14.90 at 1e-8, 14.66 at 1e-4, 16.35 at 1e-3).
+EPS_DEFAULTS = {"simple": {"paper": 1e-8, "axis": 1e-8, "improved": 1e-8},
+                "mesh": {"paper": 1e-3, "axis": 1e-3, "improved": 1e-4}}
+
+#: The mesh dummy's centres search their nearest triangle exactly every this many objective calls (and
+#: whenever their segment changes); see :meth:`Objective._mesh_closest`.
+MESH_SEARCH_EVERY = 8
+
+#: Segment weights w_j of the simple dummy, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and
+#: 35 mm); the mesh dummy's are uniform too (one per each of its 15 segments).
 DEFAULT_WEIGHTS = (1.0,) * 14
 
 
@@ -70,8 +99,8 @@ class FitConfig:
 
     objective: str = "paper"
     """``"paper"``, ``"axis"`` or ``"improved"`` (module docstring)."""
-    weights: tuple[float, ...] = DEFAULT_WEIGHTS
-    """Segment weights ``w_j`` in segment order."""
+    weights: tuple[float, ...] | None = None
+    """Segment weights ``w_j`` in segment order (one per segment of the body); None: all 1."""
     lr: float | None = None
     """Adam step size while tracking (radians / metres per step, roughly); None: the objective's
     own (``STEP_DEFAULTS``)."""
@@ -94,27 +123,32 @@ class FitConfig:
     was best at 50 mm and a whole voxel at 20 mm, so the threshold is a fixed 25 mm."""
     samples_per_segment: int = 48
     """Surface points per segment for the containment term."""
+    adam_eps: float | None = None
+    """Adam's ``eps``; None: the body's and objective's own (``EPS_DEFAULTS``)."""
     predict: bool | None = None
     """Each tracked frame is also fitted from the constant-velocity prediction ``2 x[t-1] - x[t-2]`` (in the
     same batch) and the fit with the lower objective is kept. None: the objective's own (``PREDICT_DEFAULTS``)."""
     dtype: torch.dtype = torch.float32
     """Working precision of the fit."""
 
-    def resolved(self) -> "FitConfig":
-        """This config with the objective's step defaults filled in, validated."""
+    def resolved(self, body: str = "simple") -> "FitConfig":
+        """This config with the objective's (and ``body``'s, ``"simple"`` or ``"mesh"``) defaults filled in, validated."""
         self.validate()
         lr, decay = STEP_DEFAULTS[self.objective]
+        eps = EPS_DEFAULTS[body][self.objective] if self.adam_eps is None else self.adam_eps
         return replace(self, lr=lr if self.lr is None else self.lr, lr_decay=decay if self.lr_decay is None else self.lr_decay,
-                       predict=PREDICT_DEFAULTS[self.objective] if self.predict is None else self.predict)
+                       predict=(MESH_PREDICT_DEFAULTS if body == "mesh" else PREDICT_DEFAULTS)[self.objective]
+                       if self.predict is None else self.predict,
+                       adam_eps=eps)
 
     def validate(self) -> None:
         if self.objective not in OBJECTIVES:
             raise TorchcapError(f"objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         if self.lr_decay is not None and not 0 < self.lr_decay <= 1:
             raise TorchcapError("lr_decay must be in (0, 1]")
-        if len(self.weights) != 14 or any(not (w > 0) for w in self.weights):
-            raise TorchcapError("weights must be 14 positive numbers, one per segment")
-        for name in ("lr", "lr_first", "rel_tol"):
+        if self.weights is not None and (len(self.weights) == 0 or any(not (w > 0) for w in self.weights)):
+            raise TorchcapError("weights must be positive numbers, one per segment")
+        for name in ("lr", "lr_first", "rel_tol", "adam_eps"):
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise TorchcapError(f"{name} must be positive")
@@ -185,10 +219,13 @@ def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch 
 
 
 def surface_samples(body: SimpleDummy, per_segment: int) -> torch.Tensor:
-    """``(J, M, 3)`` points evenly on each solid's surface, in its local frame (deterministic).
+    """``(J, M, 3)`` points evenly on each solid's surface (the mesh dummy: each patch), in its local frame
+    (deterministic).
 
     Cached by the body's dimensions: every frame's fit asks for the same samples.
     """
+    if isinstance(body, MeshDummy):
+        return body.surface_samples(per_segment)
     dims = (tuple(body.radii.tolist()), tuple(body.lengths.tolist()), tuple(body.trunk))
     return _surface_samples(body, dims, per_segment).clone()
 
@@ -226,10 +263,15 @@ class Objective:
         self.points = targets.points[targets.valid].to(dt)  # (P, 3)
         self.n_rows = targets.valid.shape[0]
         self.count = targets.counts.clamp_min(1).to(dt)
-        self.weights = torch.tensor(config.weights, dtype=dt)
-        self.radii = body.radii.to(dt).clone()
-        half_depth, half_width, _ = body.trunk
-        self.radii[0] = 0.5 * (half_depth + half_width)
+        self.mesh = isinstance(body, MeshDummy)
+        self._face, self._face_seg, self._calls = None, None, 0  # the mesh dummy's triangle of each centre
+        n_seg = len(body.names) if self.mesh else N_SEGMENTS
+        weights = (1.0,) * n_seg if config.weights is None else config.weights
+        if len(weights) != n_seg:
+            raise TorchcapError(f"weights must be {n_seg} positive numbers, one per segment of the body, "
+                                f"got {len(weights)}")
+        self.weights = torch.tensor(weights, dtype=dt)
+        self.radii = _axis_radii(body).to(dt)
         if config.objective == "improved":
             if targets.distance_maps is None:
                 raise TorchcapError("the improved objective needs the silhouettes and cameras of every fit row")
@@ -241,49 +283,86 @@ class Objective:
             self.focal = self.rigs.K[..., 0, 0].to(dt)  # (B, C)
 
     def subset(self, rows: torch.Tensor) -> "Objective":
-        """The same objective for some rows ``(R,)`` only."""
-        return Objective(self.body, self.targets.select(rows), self.config)
+        """The same objective for some rows ``(R,)`` only (the mesh dummy's triangles of their centres kept)."""
+        out = Objective(self.body, self.targets.select(rows), self.config)
+        if self._face is not None:
+            keep = torch.isin(self.rows, rows)
+            out._face, out._face_seg, out._calls = self._face[keep], self._face_seg[keep], self._calls
+        return out
 
     def paper_D(self, poses: torch.Tensor) -> torch.Tensor:
         """The paper's D ``(B,)``: weighted squared distance of each centre to its closest segment surface."""
-        d, j = self._closest(poses, surfaces=True)
-        return self._row_sum(self.weights[j] * d * d)
+        d2, j, _ = self._closest(self.body(poses), surfaces=True, exact=True)
+        return self._row_sum(self.weights[j] * d2)
 
     def _row_sum(self, values: torch.Tensor) -> torch.Tensor:
         """Per-row sums ``(B,)`` of per-centre values ``(P,)``."""
         return values.new_zeros(self.n_rows).index_add(0, self.rows, values)
 
-    def _closest(self, poses, surfaces: bool):
-        """Distance ``(P,)`` of each centre to its closest segment, and that segment ``(P,)``.
+    def _closest(self, sk, surfaces: bool, exact: bool = False):
+        """Squared distance ``(P,)`` of each centre to its closest segment, that segment ``(P,)``, and the
+        signed distance ``(P,)`` (positive outside; surfaces only, else None).
 
         The assignment is found without gradients over all segments; the distance to the
         assigned segment alone is then recomputed with gradients (same value, 14x less autograd).
+        For the mesh dummy the signed distance is ``+-sqrt`` of the squared one, formed only where
+        a caller needs it (:meth:`_huber`).
         """
-        sk = self.body(poses)
+        if surfaces and self.mesh:
+            return self._mesh_closest(sk, exact)
         with torch.no_grad():
             if surfaces:  # reassigned at every call
                 j = nearest_surface_local(self.body, to_local_rows(self.points, self.rows, _detached(sk)))
             else:
                 j = (_axis_distance_rows(_detached(sk), self.points, self.rows) - self.radii).abs().argmin(-1)
         if surfaces:
-            d = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j).abs()
-        else:
-            d = (assigned_axis_distance(sk, self.points, self.rows, j) - self.radii[j]).abs()
-        return d, j
+            s = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j)
+            return s * s, j, s
+        d = (assigned_axis_distance(sk, self.points, self.rows, j) - self.radii[j]).abs()
+        return d * d, j, None
 
-    def __call__(self, poses: torch.Tensor) -> torch.Tensor:
-        objective = self.config.objective
-        if objective in ("paper", "axis"):
-            d, j = self._closest(poses, surfaces=objective == "paper")
-            return self._row_sum(self.weights[j] * d * d) / self.count
-        sk = self.body(poses)
+    def _mesh_closest(self, sk, exact: bool = False):
+        """:meth:`_closest` for the mesh dummy: every call assigns each centre to a segment by the patch
+        lattices and takes its exact squared distance to one triangle of that segment's patch (moved rigidly
+        with the segment, :meth:`MeshDummy.posed_patches`); the third value is the outside flag ``(P,)``.
+
+        The triangle is the patch's nearest (searched exactly, :func:`nearest_patch_face`) on the first call,
+        every ``MESH_SEARCH_EVERY`` calls, with ``exact``, and for every centre whose segment changed;
+        in between a centre keeps its triangle (an upper bound of its distance, exact again at the
+        next search; Adam's steps are small, so it rarely changes).
+        """
+        fields, triangles = self.body.fields, self.body.patch_triangles
         with torch.no_grad():
-            j = nearest_surface_local(self.body, to_local_rows(self.points, self.rows, _detached(sk)))
-        s = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j)
+            local = to_local_rows(self.points, self.rows, _detached(sk))  # (P, J, 3)
+            j = field_sq_distance_all(fields, local).argmin(-1)
+            search = exact or self._face is None or self._calls % MESH_SEARCH_EVERY == 0
+            need = slice(None) if search else (j != self._face_seg).nonzero()[:, 0]
+            if search or len(need):
+                local_j = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
+                found = nearest_patch_face(fields, local_j[need], j[need], triangles)
+                self._face = found if search else self._face.index_copy(0, need, found)
+                self._face_seg = j
+            self._calls += 1
+        d2, outside = face_sq_distance(to_local_rows(self.points, self.rows, sk, j), triangles, self._face)
+        return d2, j, outside
+
+    def _huber(self, d2, s):
+        """The improved objective's hull term per centre: squared distance, linear beyond ``huber_m`` outside."""
         tau = self.config.huber_m
-        outside = s > tau
-        huber = torch.where(outside, tau * (2 * s - tau), s * s)
-        hull_term = self._row_sum(self.weights[j] * huber) / self.count
+        if s.dtype != torch.bool:  # a signed distance
+            return torch.where(s > tau, tau * (2 * s - tau), s * s)
+        far = s & (d2 > tau * tau)
+        root = torch.sqrt(torch.where(far, d2, torch.ones_like(d2)))
+        return torch.where(far, tau * (2 * root - tau), d2)
+
+    def __call__(self, poses: torch.Tensor, exact: bool = False) -> torch.Tensor:
+        """The per-row objective ``(B,)``; ``exact`` makes the mesh dummy search every centre's triangle."""
+        objective = self.config.objective
+        sk = self.body(poses)
+        d2, j, s = self._closest(sk, surfaces=objective != "axis", exact=exact)
+        if objective in ("paper", "axis"):
+            return self._row_sum(self.weights[j] * d2) / self.count
+        hull_term = self._row_sum(self.weights[j] * self._huber(d2, s)) / self.count
         return hull_term + self.config.containment_weight * self._containment(sk)
 
     def _containment(self, sk) -> torch.Tensor:
@@ -307,8 +386,21 @@ class Objective:
         return (metres * metres * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
 
 
-def _detached(sk: Skeleton) -> Skeleton:
+def _detached(sk):
+    if isinstance(sk, MeshSkeleton):
+        return MeshSkeleton(sk.joints.detach(), sk.rotations.detach(), sk.ends.detach())
     return Skeleton(sk.starts.detach(), sk.ends.detach(), sk.frames.detach())
+
+
+def _axis_radii(body) -> torch.Tensor:
+    """``(J,)`` the radius subtracted from axis distances by the axis variant: the segments' radii (the simple
+    dummy's trunk: its mean half width), the mesh dummy's mean vertex distance from each axis."""
+    if isinstance(body, MeshDummy):
+        return body.axis_radii
+    radii = body.radii.clone()
+    half_depth, half_width, _ = body.trunk
+    radii[0] = 0.5 * (half_depth + half_width)
+    return radii
 
 
 def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
@@ -384,7 +476,7 @@ def _fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: Fit
     Returns:
         :class:`FitResult` with each row's best posture.
     """
-    config = config.resolved()
+    config = config.resolved(name_of(body))
     objective = Objective(body, targets, config)
     poses = body.clamp(init.to(torch.float64)).to(config.dtype)
     iterations = torch.zeros(poses.shape[0], dtype=torch.long)
@@ -399,7 +491,7 @@ def _fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: Fit
         poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config)
         iterations += steps
     with torch.no_grad():
-        final_loss = objective(poses)
+        final_loss = objective(poses, exact=True)
         D = objective.paper_D(poses).to(torch.float64)
     return FitResult(poses.to(torch.float64), D, iterations, final_loss.to(torch.float64))
 
@@ -414,7 +506,7 @@ def _adam(body, objective, start, active, lr, cap, config):
     """
     dt = config.dtype
     params = start.clone().requires_grad_(True)
-    opt = torch.optim.Adam([params], lr=lr)
+    opt = torch.optim.Adam([params], lr=lr, eps=config.adam_eps)
     schedule = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=config.lr_decay)
     lower, upper = body.lower_limits.to(dt), body.upper_limits.to(dt)
     rows = params.shape[0]
@@ -475,11 +567,17 @@ def repeat_targets(targets: FitTargets, k: int) -> FitTargets:
 
 
 def _candidates(body: SimpleDummy, start: torch.Tensor, previous, before, config: FitConfig) -> torch.Tensor:
-    """The ``(K, B, 32)`` starts of one frame's fit: ``start``, and with ``predict`` the constant-velocity
-    prediction from the two previous results."""
+    """The ``(K, B, 32)`` starts of one frame's fit: ``start``, with ``predict`` the constant-velocity
+    prediction from the two previous results, and for the mesh dummy's first frame ``start`` with bent elbows."""
     out = [start]
-    if previous is not None and before is not None and config.resolved().predict:
+    if previous is not None and before is not None and config.resolved(name_of(body)).predict:
         out.append(body.clamp(2 * previous - before))
+    if previous is None and isinstance(body, MeshDummy):
+        # from straight arms the mesh dummy's forearms can fold two ways (the upper arm's twist turns the
+        # elbow's plane), so the first frame is also fitted from the standing posture with bent elbows
+        bent = start.clone()
+        bent[:, list(MESH_FIRST_ELBOWS)] = MESH_FIRST_ELBOW_FLEX
+        out.append(body.clamp(bent))
     return torch.stack(out)
 
 

@@ -22,7 +22,6 @@ import pandas as pd
 import torch
 from PIL import Image
 
-from torchcap.body import parameter_names
 from torchcap.cameras import Rig
 from torchcap.errors import TorchcapError
 
@@ -135,24 +134,33 @@ def read_masks(masks_dir: str | Path, rig: Rig, frames: list[int]) -> tuple[torc
     return out, formats
 
 
-def write_poses(poses: torch.Tensor, path: Path, frames: list[int] | None = None) -> None:
-    """Write ``(T, 32)`` postures as CSV: ``frame`` then the 32 named parameters."""
+def write_poses(poses: torch.Tensor, path: Path, frames: list[int] | None = None, body: str = "simple") -> None:
+    """Write ``(T, 32)`` postures as CSV: ``frame`` then the 32 parameters named in ``body``'s layout."""
+    from torchcap.bodies import parameter_names
+
     frame_ids = list(range(poses.shape[0])) if frames is None else frames
-    table = pd.DataFrame(poses.detach().to(torch.float64).numpy(), columns=parameter_names())
+    table = pd.DataFrame(poses.detach().to(torch.float64).numpy(), columns=parameter_names(body))
     table.insert(0, "frame", frame_ids)
     table.to_csv(path, index=False, float_format="%.9g")
 
 
-def read_poses(path: str | Path) -> tuple[list[int], torch.Tensor]:
-    """Read a poses CSV written by :func:`write_poses`: frame numbers and ``(T, 32)``."""
+def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], torch.Tensor]:
+    """Read a poses CSV written by :func:`write_poses`: frame numbers and ``(T, 32)``.
+
+    ``body`` None accepts either dummy's layout (told apart by the column names).
+    """
+    from torchcap.bodies import BODIES, parameter_names
+
     path = Path(path)
     if not path.is_file():
         raise TorchcapError(f"poses file {path} not found")
     table = pd.read_csv(path)
-    expected = ["frame"] + parameter_names()
-    if list(table.columns) != expected:
-        raise TorchcapError(f"{path} must have the columns frame + the 32 posture parameters")
-    return table["frame"].astype(int).tolist(), torch.tensor(table[expected[1:]].to_numpy(), dtype=torch.float64)
+    for name in BODIES if body is None else (body,):
+        expected = ["frame"] + parameter_names(name)
+        if list(table.columns) == expected:
+            return table["frame"].astype(int).tolist(), torch.tensor(table[expected[1:]].to_numpy(), dtype=torch.float64)
+    raise TorchcapError(f"{path} must have the columns frame + the 32 posture parameters of the "
+                        f"{body or 'simple or mesh'} body")
 
 
 def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:

@@ -44,6 +44,8 @@ from torchcap.rotations import axis_rotation
 N_PARAMS = 32
 DTYPE = torch.float64
 HEIGHT = 1.80
+#: Spacing and reach (m) of the per-segment distance lattices (:mod:`torchcap.mesh_distances`).
+FIELD_SPACING, FIELD_MARGIN = 0.015, 0.12
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,38 @@ def _param_slices() -> list[slice]:
 PARAM_SLICES = _param_slices()
 
 
+def _kinematic_tables():
+    """Constant tables of the vectorised forward kinematics: the cross-product matrix ``K`` of each joint
+    parameter's axis (and ``K^2``), which parameter is each segment's first/second/third axis (-1: none),
+    each segment's parent, and the segments grouped by depth in the tree."""
+    unit = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+    ks = []
+    slots = torch.full((3, N_SEGMENTS), -1, dtype=torch.long)
+    for j, seg in enumerate(SEGMENTS):
+        for k, axis in enumerate(seg.axes):
+            x, y, z = unit[axis]
+            ks.append([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+            slots[k, j] = PARAM_SLICES[j].start + k - 3
+    k_mat = torch.tensor(ks, dtype=DTYPE)
+    parents = torch.tensor([s.parent for s in SEGMENTS])
+    depth = []
+    for seg in SEGMENTS:
+        depth.append(0 if seg.parent < 0 else depth[seg.parent] + 1)
+    levels = [torch.tensor([j for j, d in enumerate(depth) if d == level]) for level in range(max(depth) + 1)]
+    return k_mat, k_mat @ k_mat, slots, parents, levels
+
+
+_AXIS_K, _AXIS_K2, _AXIS_SLOT, _PARENTS, _LEVELS = _kinematic_tables()
+
+
+def parameter_names() -> list[str]:
+    """Column names of the mesh dummy's 32 posture parameters, in layout order (``<segment>_<axis>``)."""
+    names = ["root_x", "root_y", "root_z"]
+    for seg in SEGMENTS:
+        names += [f"{seg.name.replace(' ', '_')}_{axis}" for axis in seg.axes]
+    return names
+
+
 @dataclass
 class MeshSkeleton:
     """Forward kinematics of ``B`` postures: joint positions, segment rotations and axis end points."""
@@ -99,6 +133,16 @@ class MeshSkeleton:
     joints: torch.Tensor  # (B, 15, 3) world position of each segment's joint (its axis start)
     rotations: torch.Tensor  # (B, 15, 3, 3) world rotation of each segment (identity at rest)
     ends: torch.Tensor  # (B, 15, 3) world end of each segment's axis
+
+    @property
+    def starts(self) -> torch.Tensor:
+        """``(B, 15, 3)`` axis starts (the joints), as :class:`torchcap.body.Skeleton` names them."""
+        return self.joints
+
+    @property
+    def frames(self) -> torch.Tensor:
+        """``(B, 15, 3, 3)`` segment frames: local coordinates ``R^T (x - joint)`` are rest position minus rest joint."""
+        return self.rotations
 
 
 class MeshDummy:
@@ -135,7 +179,43 @@ class MeshDummy:
         return self.forward(poses)
 
     def forward(self, poses: torch.Tensor) -> MeshSkeleton:
-        """Batched forward kinematics of ``(B, 32)`` postures."""
+        """Batched forward kinematics of ``(B, 32)`` postures.
+
+        All 29 joint rotations are built at once (``I + sin(a) K + (1 - cos(a)) K^2`` about fixed axes),
+        multiplied into each segment's local rotation, then composed down the tree one depth level at a time
+        (see :func:`forward_reference` for the segment-by-segment version).
+        """
+        dtype = poses.dtype
+        b = poses.shape[0]
+        k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)  # (29, 3, 3)
+        angles = poses[:, 3:]  # (B, 29)
+        eye = torch.eye(3, dtype=dtype)
+        joint_rot = eye + torch.sin(angles)[..., None, None] * k + (1 - torch.cos(angles))[..., None, None] * k2
+        local = eye.expand(b, N_SEGMENTS, 3, 3)
+        for slot in range(3):  # the segments' first, second and third axes, all segments at once
+            idx = _AXIS_SLOT[slot]
+            factor = torch.where(idx[:, None, None] >= 0, joint_rot[:, idx.clamp_min(0)], eye)
+            local = local @ factor
+        joints_rest = self.rest_joints.to(dtype)
+        offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]  # (15, 3), unused for the root
+        rot = [None] * N_SEGMENTS
+        pos = [None] * N_SEGMENTS
+        rot[0], pos[0] = local[:, 0], poses[:, 0:3]
+        for level in _LEVELS[1:]:
+            parents = _PARENTS[level]
+            parent_rot = torch.stack([rot[p] for p in parents.tolist()], 1)  # (B, L, 3, 3)
+            parent_pos = torch.stack([pos[p] for p in parents.tolist()], 1)
+            r = parent_rot @ local[:, level]
+            x = parent_pos + (parent_rot @ offsets[level][None, :, :, None])[..., 0]
+            for i, j in enumerate(level.tolist()):
+                rot[j], pos[j] = r[:, i], x[:, i]
+        rotations = torch.stack(rot, 1)  # (B, 15, 3, 3)
+        joints = torch.stack(pos, 1)  # (B, 15, 3)
+        ends = joints + (rotations @ (self.rest_ends.to(dtype) - joints_rest)[None, :, :, None])[..., 0]
+        return MeshSkeleton(joints, rotations, ends)
+
+    def forward_reference(self, poses: torch.Tensor) -> MeshSkeleton:
+        """Forward kinematics segment by segment, one axis rotation at a time (the slow, obvious version)."""
         dtype = poses.dtype
         b = poses.shape[0]
         eye = torch.eye(3, dtype=dtype).expand(b, 3, 3)
@@ -154,63 +234,122 @@ class MeshDummy:
                 offset = joints_rest[j] - joints_rest[seg.parent]
                 rot.append(parent_rot @ local)
                 pos.append(parent_pos + parent_rot @ offset)
-        rotations = torch.stack(rot, 1)  # (B, 15, 3, 3)
-        joints = torch.stack(pos, 1)  # (B, 15, 3)
+        rotations = torch.stack(rot, 1)
+        joints = torch.stack(pos, 1)
         ends = joints + (rotations @ (ends_rest - joints_rest)[None, :, :, None])[..., 0]
         return MeshSkeleton(joints, rotations, ends)
 
     # --- surface ---------------------------------------------------------------------------
     @cached_property
+    def geometry(self) -> dict:
+        """The rest surface, its skinning and its patch lattices (:mod:`torchcap.mesh_distances`), as tensors.
+
+        Built once per machine and kept in the cache folder (:mod:`torchcap.cache`), keyed by the
+        source of this module and of the distance lattices and by the trimesh and manifold3d versions.
+        """
+        import inspect
+
+        import manifold3d
+        import trimesh
+
+        from torchcap import cache, mesh_distances
+
+        key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)), inspect.getsource(mesh_distances),
+                       trimesh.__version__, getattr(manifold3d, "__version__", ""), repr(FIELD_SPACING)])
+        return cache.tensors("mesh-dummy", key, self._build_geometry)
+
+    def _build_geometry(self) -> dict:
+        from torchcap.mesh_distances import build_fields
+
+        mesh = self._union()
+        vertices = torch.tensor(np.asarray(mesh.vertices), dtype=DTYPE)
+        faces = torch.tensor(np.asarray(mesh.faces), dtype=torch.long)
+        segments = _bind_vertices(np.asarray(mesh.vertices), self.solids)
+        fields = build_fields(vertices, faces, segments, self.rest_joints, spacing=FIELD_SPACING, margin=FIELD_MARGIN)
+        return {"vertices": vertices, "faces": faces, "vertex_segments": segments,
+                **{f"fields.{k}": v for k, v in fields.tensors().items()}}
+
+    def _union(self):
+        import trimesh
+
+        return trimesh.boolean.union([m for meshes in self.solids for m in meshes], engine="manifold")
+
+    @cached_property
     def rest_mesh(self):
         """The closed rest-pose surface (``trimesh.Trimesh``), the union of the segments' solids."""
         import trimesh
 
-        return trimesh.boolean.union([m for meshes in self.solids for m in meshes], engine="manifold")
+        return trimesh.Trimesh(self.rest_vertices.numpy(), self.faces.numpy(), process=False)
 
     @cached_property
     def solids(self) -> list:
         """Per segment, the rest-pose solid meshes its surface is made of."""
         return [_solids(j) for j in range(N_SEGMENTS)]
 
-    @cached_property
+    @property
     def faces(self) -> torch.Tensor:
         """``(F, 3)`` vertex indices of the surface's triangles (outward orientation)."""
-        return torch.tensor(np.asarray(self.rest_mesh.faces), dtype=torch.long)
+        return self.geometry["faces"]
 
-    @cached_property
+    @property
     def rest_vertices(self) -> torch.Tensor:
         """``(V, 3)`` rest-pose vertex positions."""
-        return torch.tensor(np.asarray(self.rest_mesh.vertices), dtype=DTYPE)
+        return self.geometry["vertices"]
 
-    @cached_property
+    @property
     def vertex_segments(self) -> torch.Tensor:
         """``(V,)`` the segment each vertex is bound to: the one whose solid's mesh is nearest in the rest pose.
 
         Vertices where two solids meet lie on both meshes; they are bound to the one nearer the root
         (the parent), so a limb's seam ring moves with the segment it hangs from.
         """
-        import trimesh
+        return self.geometry["vertex_segments"]
 
-        v = np.asarray(self.rest_mesh.vertices)
-        dist = np.full((N_SEGMENTS, len(v)), np.inf)
-        for j, meshes in enumerate(self.solids):
-            for solid in meshes:
-                tri = np.asarray(solid.triangles)  # (F, 3, 3)
-                for start in range(0, len(v), 256):
-                    pts = v[start:start + 256]
-                    pairs_p = np.repeat(pts, len(tri), axis=0)
-                    pairs_t = np.tile(tri, (len(pts), 1, 1))
-                    closest = trimesh.triangles.closest_point(pairs_t, pairs_p)
-                    d = np.linalg.norm(closest - pairs_p, axis=1).reshape(len(pts), len(tri)).min(1)
-                    dist[j, start:start + 256] = np.minimum(dist[j, start:start + 256], d)
-        near = dist <= dist.min(0, keepdims=True) + 1e-7  # segments are numbered parents first
-        return torch.from_numpy(near.argmax(0).astype(np.int64))
+    @cached_property
+    def fields(self):
+        """The per-segment patch lattices (:class:`torchcap.mesh_distances.PatchFields`)."""
+        from torchcap.mesh_distances import PatchFields
+
+        return PatchFields.from_tensors({k[len("fields."):]: v for k, v in self.geometry.items() if k.startswith("fields.")})
+
+    @cached_property
+    def patch_triangles(self) -> torch.Tensor:
+        """``(F, 3, 3)`` every face in the rest frame of its patch's segment (:mod:`torchcap.mesh_distances`)."""
+        from torchcap.mesh_distances import patch_triangles
+
+        return patch_triangles(self.rest_vertices, self.faces, self.fields.face_segments, self.rest_joints)
+
+    def posed_patches(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(B, F, 3, 3)`` every face moved rigidly with its patch's segment: the surface the fit measures
+        distances to (the skinned surface except at seam triangles, whose vertices follow two segments)."""
+        sk = self.forward(poses)
+        seg = self.fields.face_segments
+        tri = self.patch_triangles.to(poses.dtype)
+        return torch.einsum("bfij,fkj->bfki", sk.rotations[:, seg], tri) + sk.joints[:, seg, None]
+
+    def surface_samples(self, per_segment: int) -> torch.Tensor:
+        """``(15, M, 3)`` points spread evenly by area over each segment's patch, in its local frame (deterministic)."""
+        return _patch_samples(self, per_segment).clone()
+
+    @cached_property
+    def axis_radii(self) -> torch.Tensor:
+        """``(15,)`` mean distance (m) of each segment's vertices from its axis in the rest pose."""
+        v, seg = self.rest_vertices, self.vertex_segments
+        a, b = self.rest_joints[seg], self.rest_ends[seg]
+        e = b - a
+        t = (((v - a) * e).sum(-1) / (e * e).sum(-1)).clamp(0, 1)
+        d = (v - a - t[:, None] * e).norm(dim=-1)
+        return torch.zeros(N_SEGMENTS, dtype=DTYPE).index_add(0, seg, d) / torch.bincount(seg, minlength=N_SEGMENTS)
 
     def vertices(self, poses: torch.Tensor) -> torch.Tensor:
         """Posed surface vertices ``(B, V, 3)`` of ``(B, 32)`` postures (rigid skinning)."""
-        sk = self.forward(poses)
+        return self.skin(self.forward(poses))
+
+    def skin(self, sk: MeshSkeleton) -> torch.Tensor:
+        """Posed vertices ``(B, V, 3)`` of a skeleton."""
+        dtype = sk.joints.dtype
         seg = self.vertex_segments
-        local = (self.rest_vertices.to(poses.dtype) - self.rest_joints.to(poses.dtype)[seg])  # (V, 3)
+        local = (self.rest_vertices.to(dtype) - self.rest_joints.to(dtype)[seg])  # (V, 3)
         return (sk.rotations[:, seg] @ local[None, :, :, None])[..., 0] + sk.joints[:, seg]
 
     def volume(self, poses: torch.Tensor) -> torch.Tensor:
@@ -219,6 +358,49 @@ class MeshDummy:
         f = self.faces
         a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
         return (a * torch.cross(b, c, dim=-1)).sum((-1, -2)) / 6.0
+
+
+def _bind_vertices(v: np.ndarray, solids: list) -> torch.Tensor:
+    """``(V,)`` the segment of each vertex: the one whose solid's mesh is nearest (ties to the parent)."""
+    import trimesh
+
+    dist = np.full((N_SEGMENTS, len(v)), np.inf)
+    for j, meshes in enumerate(solids):
+        for solid in meshes:
+            tri = np.asarray(solid.triangles)  # (F, 3, 3)
+            for start in range(0, len(v), 256):
+                pts = v[start:start + 256]
+                pairs_p = np.repeat(pts, len(tri), axis=0)
+                pairs_t = np.tile(tri, (len(pts), 1, 1))
+                closest = trimesh.triangles.closest_point(pairs_t, pairs_p)
+                d = np.linalg.norm(closest - pairs_p, axis=1).reshape(len(pts), len(tri)).min(1)
+                dist[j, start:start + 256] = np.minimum(dist[j, start:start + 256], d)
+    near = dist <= dist.min(0, keepdims=True) + 1e-7  # segments are numbered parents first
+    return torch.from_numpy(near.argmax(0).astype(np.int64))
+
+
+_SAMPLES: dict = {}
+
+
+def _patch_samples(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
+    """Area-even samples of every patch (cached per count): ``(15, M, 3)`` local."""
+    if per_segment not in _SAMPLES:
+        import trimesh
+
+        from torchcap.mesh_distances import face_segments
+
+        fseg = face_segments(dummy.faces, dummy.vertex_segments)
+        out = []
+        for j in range(N_SEGMENTS):
+            faces = dummy.faces[fseg == j].numpy()
+            patch = trimesh.Trimesh(dummy.rest_vertices.numpy() - dummy.rest_joints[j].numpy(), faces, process=False)
+            pts, _ = trimesh.sample.sample_surface_even(patch, per_segment * 4, seed=j)
+            if len(pts) < per_segment:
+                pts, _ = trimesh.sample.sample_surface(patch, per_segment * 4, seed=j)
+            idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
+            out.append(torch.tensor(pts[idx], dtype=DTYPE))
+        _SAMPLES[per_segment] = torch.stack(out)
+    return _SAMPLES[per_segment]
 
 
 def _capsule(a, b, radius):

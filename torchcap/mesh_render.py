@@ -5,7 +5,9 @@ maps every triangle in front of the camera to a straight-edged triangle there, a
 is the point its centre undistorts to (:func:`torchcap.cameras.pixel_rays`), so "the ray hits the
 triangle" is exactly "the point lies in the projected triangle" (edges included), with or without
 lens distortion. Pixels are tested in 16 x 16 tiles against the triangles whose bounding box meets
-the tile's. Every vertex must lie in front of the camera (true for any camera that sees the
+the tile's, every frame of a batch at once; a camera without distortion, whose pixels are an affine
+image of that plane, tests each triangle against the pixels of its own bounding box instead (same
+predicate, far fewer tests). Every vertex must lie in front of the camera (true for any camera that sees the
 studio's active area); a mesh reaching behind a camera is refused.
 """
 
@@ -44,32 +46,100 @@ def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
+def _inside(corners: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """Do points ``x`` ``(Q, N, 2)`` lie in triangles ``corners`` ``(Q, 3, 2)`` (edges included, either winding)?"""
+    a, b, c = (corners[:, k, None] for k in range(3))  # (Q, 1, 2)
+    e0, e1, e2 = _cross(b - a, x - a), _cross(c - b, x - b), _cross(a - c, x - c)
+    return ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
+
+
+def _boxes_pass(out: torch.Tensor, tri: torch.Tensor, q_flat: torch.Tensor, K: torch.Tensor, h: int, w: int,
+                max_tests: int) -> None:
+    """Without lens distortion pixels are an affine image of the normalised plane, so each triangle need only
+    test the pixels of its own bounding box (widened by a pixel against rounding) with the same predicate."""
+    u = K[0, 0] * tri[..., 0] + K[0, 1] * tri[..., 1] + K[0, 2]  # (T, F, 3)
+    v = K[1, 1] * tri[..., 1] + K[1, 2]
+    u0 = (u.amin(-1).floor() - 1).clamp(0, w - 1).long()
+    u1 = (u.amax(-1).ceil() + 1).clamp(0, w - 1).long()
+    v0 = (v.amin(-1).floor() - 1).clamp(0, h - 1).long()
+    v1 = (v.amax(-1).ceil() + 1).clamp(0, h - 1).long()
+    seen = (u.amax(-1) >= -1) & (u.amin(-1) <= w) & (v.amax(-1) >= -1) & (v.amin(-1) <= h)
+    frame_id, face_id = seen.nonzero(as_tuple=True)
+    width = (u1 - u0 + 1)[frame_id, face_id]
+    count = width * (v1 - v0 + 1)[frame_id, face_id]
+    ends = count.cumsum(0)
+    start = 0
+    while start < len(count):  # chunks of about max_tests pixel tests
+        base = int(ends[start - 1]) if start else 0
+        stop = max(start + 1, int(torch.searchsorted(ends, base + max_tests, right=True)))
+        sel = torch.arange(start, stop)
+        n = count[sel]
+        owner = torch.repeat_interleave(sel, n)  # (Q,) which (frame, face) each test belongs to
+        k = torch.arange(len(owner)) - torch.repeat_interleave(ends[sel] - n - base, n)  # test index within its box
+        fr, fa = frame_id[owner], face_id[owner]
+        pix = (v0[fr, fa] + k // width[owner]) * w + u0[fr, fa] + k % width[owner]
+        hit = _inside(tri[fr, fa], q_flat[pix][:, None])[:, 0]
+        out[fr[hit] * (h * w) + pix[hit]] = True
+        start = stop
+
+
 def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, camera: int,
-                       max_tests: int = 4_000_000) -> torch.Tensor:
-    """Silhouettes ``(T, H, W)`` of ``T`` posed meshes (``vertices`` ``(T, V, 3)``, ``faces`` ``(F, 3)``) in one camera."""
+                       max_tests: int = 4_000_000, tiles_only: bool = False) -> torch.Tensor:
+    """Silhouettes ``(T, H, W)`` of ``T`` posed meshes (``vertices`` ``(T, V, 3)``, ``faces`` ``(F, 3)``) in one camera.
+
+    All frames are tested together: every (frame, tile, triangle) whose bounding boxes meet is one
+    test of the tile's pixels, done in chunks of ``max_tests`` pixel tests; without distortion (and
+    unless ``tiles_only``) each triangle tests the pixels of its own bounding box instead.
+    """
     q = _normalised_pixels(rig, camera)
     h, w, _ = q.shape
-    tiles, boxes = _tiles(q)
     q_flat = q.reshape(-1, 2)
     x_cam = vertices.to(DTYPE) @ rig.R[camera].T + rig.t[camera]  # (T, V, 3)
     if bool((x_cam[..., 2] <= 1e-9).any()):
         raise TorchcapError(f"camera {rig.names[camera]}: the mesh reaches behind the camera; cannot render it")
     p = x_cam[..., :2] / x_cam[..., 2:]  # (T, V, 2)
-    out = torch.zeros(vertices.shape[0], h * w, dtype=torch.bool)
-    for t in range(vertices.shape[0]):
-        tri = p[t][faces]  # (F, 3, 2)
-        t_lo, t_hi = tri.amin(1), tri.amax(1)  # (F, 2)
-        meets = ((t_lo[None] <= boxes[:, None, 2:]) & (t_hi[None] >= boxes[:, None, :2])).all(-1)  # (nT, F)
-        tile_id, face_id = meets.nonzero(as_tuple=True)
-        step = max(1, max_tests // (TILE * TILE))
+    n_frames, n_faces = vertices.shape[0], faces.shape[0]
+    out = torch.zeros(n_frames * h * w, dtype=torch.bool)
+    tri = p[:, faces]  # (T, F, 3, 2)
+    if not tiles_only and not bool((rig.dist[camera] != 0).any()):
+        _boxes_pass(out, tri, q_flat, rig.K[camera], h, w, max_tests)
+        return out.reshape(-1, h, w)
+    tiles, boxes = _tiles(q)
+    t_lo, t_hi = tri.amin(2), tri.amax(2)  # (T, F, 2)
+    frames_per_pass = max(1, 2**26 // max(1, boxes.shape[0] * n_faces))  # bounds the (T, tiles, F) table
+    step = max(1, max_tests // (TILE * TILE))
+    for f0 in range(0, n_frames, frames_per_pass):
+        lo, hi = t_lo[f0:f0 + frames_per_pass, None], t_hi[f0:f0 + frames_per_pass, None]  # (t, 1, F, 2)
+        meets = ((lo <= boxes[None, :, None, 2:]) & (hi >= boxes[None, :, None, :2])).all(-1)  # (t, nT, F)
+        frame_id, tile_id, face_id = meets.nonzero(as_tuple=True)
+        frame_id = frame_id + f0
         for s in range(0, len(tile_id), step):
-            pix = tiles[tile_id[s:s + step]]  # (P, 256)
-            a, b, c = (tri[face_id[s:s + step], k][:, None] for k in range(3))  # (P, 1, 2)
-            x = q_flat[pix.clamp_min(0)]  # (P, 256, 2)
-            e0, e1, e2 = _cross(b - a, x - a), _cross(c - b, x - b), _cross(a - c, x - c)
-            hit = (((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))) & (pix >= 0)
-            out[t, pix[hit]] = True
+            pix = tiles[tile_id[s:s + step]]  # (Q, 256)
+            corners = tri[frame_id[s:s + step], face_id[s:s + step]]  # (Q, 3, 2)
+            hit = _inside(corners, q_flat[pix.clamp_min(0)]) & (pix >= 0)
+            flat = frame_id[s:s + step, None] * (h * w) + pix
+            out[flat[hit]] = True
     return out.reshape(-1, h, w)
+
+
+def render_dummy(dummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 16) -> torch.Tensor:
+    """Silhouettes ``(T, C, H, W)`` of the mesh dummy's postures ``(T, 32)``, as :func:`torchcap.silhouettes.render`
+    (one rig, or one per frame of the same camera count; frames sharing a rig are rendered together)."""
+    n = poses.shape[0]
+    rig_list = rigs if isinstance(rigs, list) else [rigs] * n
+    if len(rig_list) != n:
+        raise ValueError(f"{len(rig_list)} rigs for {n} frames")
+    w_max = int(max(int(r.sizes[:, 0].max()) for r in rig_list))
+    h_max = int(max(int(r.sizes[:, 1].max()) for r in rig_list))
+    out = torch.zeros(n, len(rig_list[0]), h_max, w_max, dtype=torch.bool)
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rig_list):
+        groups.setdefault(id(r), []).append(i)
+    for frame_ids in groups.values():
+        for part in torch.tensor(frame_ids).split(chunk):
+            sil = render_mesh(dummy.vertices(poses[part].to(DTYPE)), dummy.faces, rig_list[frame_ids[0]])
+            out[part, :, :sil.shape[2], :sil.shape[3]] = sil
+    return out
 
 
 def render_mesh(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig) -> torch.Tensor:

@@ -1,7 +1,8 @@
 """The paper's published figures (Bottino and Laurentini), for side-by-side reports.
 
 Keys are ``(motion, rig, voxel_mm)`` with our motion and rig names; values are the
-Table 1 / Table 3 statistics of the per-frame posture error in mm. The paper's
+Table 1 / Table 3 statistics of the per-frame posture error in mm, and for the mesh dummy
+Tables 4-7's statistics of the per-frame vertex error in mm. The paper's
 "five cameras" are P1 plus the overhead camera (``P1+top``), its "four cameras" P1.
 """
 
@@ -43,8 +44,27 @@ TABLE2 = {
     "left thigh": 8.61, "right forearm": 12.91, "right shank": 10.22, "left forearm": 13.70, "left shank": 10.42,
 }
 
+def _mesh_table(motion: str, rows: dict) -> dict:
+    """Tables 4-7 (mean, maximum, minimum, standard deviation per voxel size); variance is the std squared."""
+    return {(motion, "P1+top", voxel): {"mean": mean, "max": mx, "min": mn, "std": std, "variance": std * std}
+            for voxel, (mean, mx, mn, std) in rows.items()}
+
+
+#: Tables 4-7: the mesh dummy (section 4.4), five cameras (P1 + overhead), vertex error (mm).
+TABLE4 = _mesh_table("walk", {25: (17.05, 21.54, 12.61, 2.37), 35: (16.31, 23.25, 9.91, 3.23),
+                              45: (18.69, 23.93, 11.60, 3.36)})
+TABLE5 = _mesh_table("circular-walk", {25: (22.54, 34.18, 13.51, 3.99), 35: (21.67, 29.68, 12.07, 3.91),
+                                       45: (22.90, 33.55, 12.64, 3.69)})
+TABLE6 = _mesh_table("run", {25: (24.34, 37.22, 16.37, 5.03), 35: (18.44, 25.57, 9.20, 3.79),
+                             45: (22.10, 31.61, 12.32, 4.55)})
+TABLE7 = _mesh_table("gymnastics", {25: (18.57, 29.42, 12.22, 1.28), 35: (17.93, 32.65, 11.65, 3.97),
+                                    45: (18.57, 30.90, 9.52, 4.42)})
+MESH_TABLES = {**TABLE4, **TABLE5, **TABLE6, **TABLE7}
+
 #: Where each published figure comes from, for captions.
-SOURCES = {**{k: "Table 1" for k in TABLE1}, **{k: "Table 3" for k in TABLE3}}
+SOURCES = {**{k: "Table 1" for k in TABLE1}, **{k: "Table 3" for k in TABLE3},
+           **{k: "Table 4" for k in TABLE4}, **{k: "Table 5" for k in TABLE5},
+           **{k: "Table 6" for k in TABLE6}, **{k: "Table 7" for k in TABLE7}}
 
 #: What the paper reports about the arrangements (Fig. 11 gives D curves without units, so no numbers).
 ARRANGEMENTS = (
@@ -56,10 +76,15 @@ ARRANGEMENTS = (
 
 
 def published(motion: str, rig: str, voxel_mm: float, body: str = "simple") -> dict | None:
-    """The paper's statistics for a configuration, or None when the paper has no such experiment."""
+    """The paper's statistics for a configuration, or None when the paper has no such experiment.
+
+    For the simple dummy they are posture errors (Tables 1 and 3), for the mesh dummy vertex errors (Tables 4-7).
+    """
+    key = (motion, rig, int(voxel_mm)) if float(voxel_mm).is_integer() else None
+    if body == "mesh":
+        return MESH_TABLES.get(key)
     if body != "simple":
         return None
-    key = (motion, rig, int(voxel_mm)) if float(voxel_mm).is_integer() else None
     return TABLE1.get(key) or TABLE3.get(key)
 
 

@@ -235,7 +235,15 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
     Returns:
         ``(T, C, H, W)`` booleans, ``H, W`` the largest image size of the rig (pixels
         beyond a smaller camera's own size are False).
+
+    The mesh dummy (:class:`torchcap.mesh_body.MeshDummy`) is rendered by :mod:`torchcap.mesh_render`.
     """
+    from torchcap.mesh_body import MeshDummy
+
+    if isinstance(body, MeshDummy):
+        from torchcap.mesh_render import render_dummy
+
+        return render_dummy(body, poses, rigs, chunk)
     poses = poses.to(DTYPE)
     n = poses.shape[0]
     rig_list = rigs if isinstance(rigs, list) else [rigs] * n

@@ -4,7 +4,7 @@ A config (all keys but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
 
     title = "Table 1"                 # report title
     notes = "..."                     # markdown added to the report (discussion)
-    body = "simple"
+    body = "simple"                   # or "mesh" (torchcap.bodies); mesh rows add vertex_error_mm
     motions = ["walk"]                # built-in motions
     rigs = ["P1", "P1+top"]           # presets joined by '+', or paths to calibration TOML files
     voxel_mm = [50, 35, 20]
@@ -48,17 +48,17 @@ from pathlib import Path
 import pandas as pd
 import torch
 
-from torchcap.body import SEGMENT_NAMES, parameter_names
+from torchcap.bodies import BODIES, motion_length, motion_names, parameter_names, segment_names
 from torchcap.errors import TorchcapError
 from torchcap.fit import OBJECTIVES, FitConfig
-from torchcap.motions import motion_length
 
-BODIES = ("simple",)
 
 #: Columns of results.csv, in order (``objective`` names the fitting objective).
 RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame", "volume_ratio", "posture_error_mm",
                   "objective_D", "iterations", "inner_voxels", "boundary_voxels", "hull_volume_m3", "true_volume_m3",
                   "render_ms", "carve_ms", "fit_ms"]
+#: The mesh dummy's results add its vertex error (section 4.4).
+MESH_RESULT_COLUMNS = RESULT_COLUMNS + ["vertex_error_mm"]
 _FIT_FIELDS = {f.name: f for f in fields(FitConfig) if f.name not in ("dtype", "objective")}
 
 
@@ -151,8 +151,6 @@ def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: 
 
 def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
     """Validate a config given as a dict (the parsed TOML)."""
-    from torchcap.motions import MOTIONS
-
     known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "fit", "run"}
     for key in raw:
         if key not in known:
@@ -163,7 +161,8 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     body = raw.get("body", "simple")
     if body not in BODIES:
         _fail(where, "body", f"must be one of {', '.join(BODIES)}, got {body!r}")
-    motions = _list(raw, "motions", where, str, lambda m: m in MOTIONS, f"must name built-in motions ({', '.join(MOTIONS)})")
+    names = motion_names(body)
+    motions = _list(raw, "motions", where, str, lambda m: m in names, f"must name built-in motions ({', '.join(names)})")
     rigs = _list(raw, "rigs", where, str, None, "must be rig names or calibration paths")
     voxels = _list(raw, "voxel_mm", where, (int, float), lambda v: 1 <= v <= 500, "must be voxel sizes in mm (1 to 500)")
     voxels = tuple(float(v) for v in voxels)
@@ -193,13 +192,13 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
         if not isinstance(raw.get(key, ""), str):
             _fail(where, key, "must be a string")
     for name in motions:
-        if not _frame_ids(frames, motion_length(name)):
-            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(name)} frames)")
+        if not _frame_ids(frames, motion_length(body, name)):
+            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(body, name)} frames)")
     from torchcap.rigs import STUDIO_BOUNDS
 
     for spec in rigs:
         _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
-    objectives, fit = _parse_fit(raw.get("fit", {}), where)
+    objectives, fit = _parse_fit(raw.get("fit", {}), where, len(segment_names(body)))
     run = raw.get("run", {})
     if not isinstance(run, dict):
         _fail(where, "run", "must be a table")
@@ -216,7 +215,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     return config
 
 
-def _parse_fit(fit: dict, where: str) -> tuple[tuple[str, ...], dict]:
+def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, ...], dict]:
     if not isinstance(fit, dict):
         _fail(where, "fit", "must be a table")
     options = {}
@@ -229,8 +228,9 @@ def _parse_fit(fit: dict, where: str) -> tuple[tuple[str, ...], dict]:
         if key not in _FIT_FIELDS:
             raise TorchcapError(f"{where}: unknown key 'fit.{key}' (known: objective, {', '.join(sorted(_FIT_FIELDS))})")
         if key == "weights":
-            if not isinstance(value, list) or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value):
-                _fail(where, "fit.weights", f"must be 14 numbers, one per segment, got {value!r}")
+            if (not isinstance(value, list) or len(value) != n_segments
+                    or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value)):
+                _fail(where, "fit.weights", f"must be {n_segments} numbers, one per segment of the body, got {value!r}")
             value = [float(w) for w in value]
         elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment"):
             if not isinstance(value, int) or isinstance(value, bool):
@@ -328,7 +328,7 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
 
 def frame_count(config: SweepConfig, motion_name: str) -> int:
     """Frames of ``motion_name`` that the sweep fits."""
-    return len(_frame_ids(config.frames, motion_length(motion_name)))
+    return len(_frame_ids(config.frames, motion_length(config.body, motion_name)))
 
 
 def _frame_ids(frames: str | None, length: int) -> list[int]:
@@ -386,24 +386,22 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
         checkpoints: folder for per-frame checkpoints (resumes a task interrupted there).
         progress: callable ``(frames_done_increment)`` after each fitted frame.
     """
-    from torchcap.body import SimpleDummy
-    from torchcap.motions import motion
-    from torchcap.volume import union_volume
+    from torchcap.bodies import make, motion, true_volume
 
-    body = SimpleDummy()
+    body = make(config.body)
     all_poses = motion(task.motion, body)
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
     rig_names = list(dict.fromkeys(r for r, _ in task.groups))
     rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
     masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
-    true_volume = union_volume(body, poses)
+    volumes = true_volume(body, poses)
     hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
     outputs = {}
     for objective in task.objectives:
         fitted = _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, frame_ids[0],
                                checkpoints, progress)
-        outputs[objective] = _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume,
+        outputs[objective] = _rows(task, objective, body, poses, frame_ids, rigs, hulls, volumes,
                                    render_ms, carve_ms, fitted)
     return outputs
 
@@ -458,7 +456,7 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
     """
     from torchcap.cameras import RigBatch
     from torchcap.fit import capture, make_targets
-    from torchcap.motions import initial_heading
+    from torchcap.bodies import initial_heading
 
     n_frames = masks.shape[0]
     view = [rig_names.index(r) for r, _ in task.groups]
@@ -500,15 +498,22 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
     if done < n_frames:
         previous = state["poses"][-1] if done else None
         before = state["poses"][-2] if done > 1 else None
-        capture(body, targets(), initial_heading(task.motion, first_frame), config.fit_config(objective), progress=record,
+        capture(body, targets(), initial_heading(config.body, task.motion, first_frame), config.fit_config(objective), progress=record,
                 previous=previous, before=before)
     return {"poses": torch.stack(state["poses"]), "D": torch.stack(state["D"]),
             "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
 
 
 def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms, fitted) -> pd.DataFrame:
-    """The wide table of one task and objective: result columns, 14 part errors and 32 fitted parameters."""
+    """The wide table of one task and objective: result columns, the part errors and the 32 fitted parameters.
+
+    The mesh dummy's rows also carry ``vertex_error_mm``, its error measure in the paper (section 4.4).
+    """
+    from torchcap.bodies import name_of
+    from torchcap.mesh_body import vertex_error
     from torchcap.metrics import part_errors, posture_error
+
+    body_name = name_of(body)
 
     rows = len(task.groups)
     tables = []
@@ -529,9 +534,12 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
             "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],
             "fit_ms": [ms / rows for ms in fitted["fit_ms"]],
         })
-        for j, name in enumerate(SEGMENT_NAMES):
+        if body_name == "mesh":
+            table.insert(table.columns.get_loc("posture_error_mm") + 1, "vertex_error_mm",
+                         vertex_error(body, poses, recovered).numpy())
+        for j, name in enumerate(segment_names(body_name)):
             table[name] = parts[:, j]
-        for k, name in enumerate(parameter_names()):
+        for k, name in enumerate(parameter_names(body_name)):
             table[name] = recovered[:, k].numpy()
         tables.append(table)
     return pd.concat(tables, ignore_index=True)
@@ -599,8 +607,10 @@ class Store:
         table = self.wide()
         keys = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"]
         # results keep 10 significant digits; part errors (mm) and parameters (m, rad) 7, i.e. below a micrometre
-        for name, columns, digits in (("results.csv", RESULT_COLUMNS, 10), ("parts.csv", keys + list(SEGMENT_NAMES), 7),
-                                      ("poses.csv", keys + parameter_names(), 7)):
+        body = self.config.body
+        results = MESH_RESULT_COLUMNS if body == "mesh" else RESULT_COLUMNS
+        for name, columns, digits in (("results.csv", results, 10), ("parts.csv", keys + list(segment_names(body)), 7),
+                                      ("poses.csv", keys + parameter_names(body), 7)):
             present = [c for c in columns if c in table.columns]
             _atomic_write(self.out / name, table[present].to_csv(index=False, float_format=f"%.{digits}g"))
         return table
@@ -716,17 +726,28 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
             cluster.close()
 
 
+def error_column(table: pd.DataFrame) -> str:
+    """The paper's error measure of a results table's body: the vertex error for the mesh dummy
+    (``vertex_error_mm``), the posture error for the simple one."""
+    return "vertex_error_mm" if "vertex_error_mm" in table.columns else "posture_error_mm"
+
+
 def summary_table(table: pd.DataFrame) -> pd.DataFrame:
-    """Per (motion, rig, voxel, objective): posture-error statistics (the paper's), volume ratio and times."""
+    """Per (motion, rig, voxel, objective): the paper's statistics of its error measure (:func:`error_column`),
+    the published mean where the paper has one, volume ratio and times."""
     from torchcap.paper import published
 
     rows = []
     keys = ["motion", "rig", "voxel_mm", "objective"]
+    column = error_column(table)
+    body = "mesh" if column == "vertex_error_mm" else "simple"
     for (m, r, v, o), g in table.groupby(keys, sort=False):
-        e = g["posture_error_mm"].to_numpy(dtype=float)
-        paper = published(m, r, v) if len(g) == motion_length(m) else None  # published over whole sequences
+        e = g[column].to_numpy(dtype=float)
+        whole = len(g) == motion_length(body, m)
+        paper = published(m, r, v, body) if whole else None  # published over whole sequences
         rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
+                     "posture_mean": g["posture_error_mm"].mean(),
                      "paper_mean": paper["mean"] if paper else float("nan"),
                      "volume_ratio": g["volume_ratio"].mean(), "iterations": g["iterations"].mean(),
                      "fit_ms": g["fit_ms"].mean(), "carve_ms": g["carve_ms"].mean()})

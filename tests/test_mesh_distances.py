@@ -1,0 +1,161 @@
+"""Distances to the mesh dummy's surface patches: the exact point-triangle kernel against trimesh's, the
+lattice search against brute force over every triangle, finite gradients on faces, edges and vertices."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchcap.distances import to_local_rows
+from torchcap.mesh_body import MeshDummy
+from torchcap.mesh_distances import (face_sq_distance, field_sq_distance, field_sq_distance_all, nearest_patch_face,
+                                     patch_distances_reference, patch_sq_distance, point_triangle)
+
+
+@pytest.fixture(scope="module")
+def dummy():
+    return MeshDummy()
+
+
+def test_point_triangle_matches_trimesh():
+    import trimesh
+
+    gen = torch.Generator().manual_seed(0)
+    tri = torch.randn(4000, 3, 3, generator=gen, dtype=torch.float64)
+    tri[:200, 2] = tri[:200, 0] + 0.5 * (tri[:200, 1] - tri[:200, 0])  # degenerate: collinear
+    tri[200:300, 1] = tri[200:300, 0]  # degenerate: two equal corners
+    p = 2 * torch.randn(4000, 3, generator=gen, dtype=torch.float64)
+    p[300:600] = tri[300:600, 0] + 0.3 * (tri[300:600, 1] - tri[300:600, 0])  # exactly on an edge
+    sq, q = point_triangle(p, tri[:, 0], tri[:, 1], tri[:, 2])
+    ref = trimesh.triangles.closest_point(tri[300:].numpy(), p[300:].numpy())
+    ref_sq = ((p[300:].numpy() - ref) ** 2).sum(1)
+    assert np.allclose(sq[300:].numpy(), ref_sq, rtol=1e-9, atol=1e-12)
+    assert np.allclose(q[300:].numpy(), ref, atol=1e-9)
+    # degenerate triangles: the distance to the segment they collapse to
+    for lo, hi, u, v in ((0, 200, 0, 1), (200, 300, 0, 2)):
+        a, b = tri[lo:hi, u], tri[lo:hi, v]
+        t = (((p[lo:hi] - a) * (b - a)).sum(-1) / ((b - a) ** 2).sum(-1)).clamp(0, 1)
+        assert torch.allclose(sq[lo:hi], ((p[lo:hi] - a - t[:, None] * (b - a)) ** 2).sum(-1), atol=1e-12)
+
+
+def test_point_triangle_hand_checked():
+    a, b, c = (torch.tensor(v, dtype=torch.float64) for v in ([0, 0, 0], [1, 0, 0], [0, 1, 0]))
+    cases = {(0.2, 0.2, 0.5): 0.25, (2.0, 0.0, 0.0): 1.0, (1.0, 1.0, 0.0): 0.5, (-1.0, -1.0, 1.0): 3.0,
+             (0.25, 0.25, 0.0): 0.0}
+    for point, expected in cases.items():
+        sq, _ = point_triangle(torch.tensor(point, dtype=torch.float64), a, b, c)
+        assert float(sq) == pytest.approx(expected, abs=1e-15)
+
+
+@pytest.mark.parametrize("where", ["face", "edge", "vertex", "off"])
+def test_gradients_are_finite_on_the_surface(where):
+    a, b, c = (torch.tensor(v, dtype=torch.float64) for v in ([0, 0, 0], [1, 0, 0], [0, 1, 0]))
+    point = {"face": [0.2, 0.3, 0.0], "edge": [0.5, 0.0, 0.0], "vertex": [1.0, 0.0, 0.0], "off": [0.3, -0.4, 0.2]}[where]
+    p = torch.tensor(point, dtype=torch.float64, requires_grad=True)
+    sq, _ = point_triangle(p, a, b, c)
+    (g,) = torch.autograd.grad(sq, p)
+    assert torch.isfinite(g).all()
+    tris = torch.stack([a, b, c])[None]
+    q = p.detach()[None].clone().requires_grad_(True)
+    sq2, _ = face_sq_distance(q, tris, torch.zeros(1, dtype=torch.long))
+    (g2,) = torch.autograd.grad(sq2.sum(), q)
+    assert torch.isfinite(g2).all() and torch.allclose(g2[0], g, atol=1e-12)  # 2 (p - closest point)
+
+
+def _posed_points(dummy, seed, n=1500, spread=0.6, noise=0.04):
+    gen = torch.Generator().manual_seed(seed)
+    pose = dummy.standing_pose()[None].clone()
+    pose[0, 3:] += spread * (torch.rand(29, generator=gen, dtype=torch.float64) - 0.5)
+    pose = dummy.clamp(pose)
+    patches = dummy.posed_patches(pose)[0]  # (F, 3, 3)
+    idx = torch.randint(0, patches.shape[0], (n,), generator=gen)
+    w = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    w = w / w.sum(-1, keepdim=True)
+    points = (patches[idx] * w[..., None]).sum(1) + noise * torch.randn(n, 3, generator=gen, dtype=torch.float64)
+    return pose, patches, points
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_patch_search_equals_brute_force(dummy, seed):
+    """For every point and every segment whose lattice holds it, the searched triangle's distance is the patch's
+    distance found by testing every triangle; the lattice assignment is within its interpolation error of the
+    true nearest patch."""
+    pose, patches, points = _posed_points(dummy, seed)
+    fields = dummy.fields
+    ref = patch_distances_reference(points, patches, fields.face_segments, 15)  # (N, 15)
+    sk = dummy(pose)
+    rows = torch.zeros(points.shape[0], dtype=torch.long)
+    local = to_local_rows(points, rows, sk)  # (N, 15, 3)
+    h = fields.spacing
+    for j in range(15):
+        seg = torch.full((points.shape[0],), j)
+        top = fields.origin[j] + h * (fields.shape[j] - 1)
+        inside = ((local[:, j] >= fields.origin[j]) & (local[:, j] <= top)).all(-1)
+        sq, face, _ = patch_sq_distance(fields, local[inside, j], seg[inside], dummy.patch_triangles)
+        assert inside.sum() > 20
+        assert torch.allclose(sq, ref[inside, j], rtol=1e-9, atol=1e-14), j
+        assert (fields.face_segments[face] == j).all()
+    assigned = field_sq_distance_all(fields, local).argmin(-1)
+    true_min = ref.min(-1).values.sqrt()
+    chosen = ref.gather(1, assigned[:, None])[:, 0].sqrt()
+    # trilinear interpolation of squared distances errs by at most h^2 / 4 in d^2 near the surface
+    assert (chosen - true_min).max() <= h + 1e-9
+    assert (assigned == ref.argmin(-1)).float().mean() > 0.95
+
+
+def test_field_lookups_agree(dummy):
+    gen = torch.Generator().manual_seed(4)
+    local = 0.3 * torch.randn(3000, 15, 3, generator=gen, dtype=torch.float64)
+    seg = torch.arange(15).expand(3000, 15)
+    a = field_sq_distance(dummy.fields, local, seg)
+    b = field_sq_distance_all(dummy.fields, local)
+    assert torch.allclose(a, b, rtol=1e-12, atol=1e-15)
+
+
+def test_lattice_holds_exact_node_distances(dummy):
+    """A node's stored value is its exact squared distance to the patch (every triangle tested)."""
+    fields = dummy.fields
+    gen = torch.Generator().manual_seed(5)
+    tri = dummy.patch_triangles
+    for j in (0, 3, 13):
+        shape = fields.shape[j].tolist()
+        n = shape[0] * shape[1] * shape[2]
+        picks = torch.randint(0, n, (200,), generator=gen)
+        ix, rest = picks // (shape[1] * shape[2]), picks % (shape[1] * shape[2])
+        iy, iz = rest // shape[2], rest % shape[2]
+        nodes = fields.origin[j] + fields.spacing * torch.stack([ix, iy, iz], -1).to(torch.float64)
+        mine = tri[fields.face_segments == j]
+        ref = patch_distances_reference(nodes, mine, torch.zeros(len(mine), dtype=torch.long), 1)[:, 0]
+        assert torch.allclose(fields.sq[fields.offset[j] + picks], ref, rtol=1e-12, atol=1e-15)
+        nearest = nearest_patch_face(fields, nodes, torch.full((200,), j), tri)
+        sq, _ = face_sq_distance(nodes, tri, nearest)
+        assert torch.allclose(sq, ref, rtol=1e-12, atol=1e-15)
+
+
+def test_outside_flag_matches_inside_test(dummy):
+    """Points pushed off the rest surface along vertex normals are outside, pushed in are inside."""
+    mesh = dummy.rest_mesh
+    normals = torch.tensor(np.asarray(mesh.vertex_normals), dtype=torch.float64)
+    fields = dummy.fields
+    seg = dummy.vertex_segments
+    for sign in (1.0, -1.0):
+        pts = dummy.rest_vertices + sign * 0.01 * normals
+        local = pts - dummy.rest_joints[seg]
+        _, _, outside = patch_sq_distance(fields, local, seg, dummy.patch_triangles)
+        frac = outside.double().mean().item()
+        assert (frac > 0.97) if sign > 0 else (frac < 0.03), (sign, frac)
+
+
+def test_posed_patches_are_the_skinned_surface_away_from_seams(dummy):
+    gen = torch.Generator().manual_seed(6)
+    pose = dummy.clamp(dummy.standing_pose()[None] + 0.5 * (torch.rand(1, 32, generator=gen, dtype=torch.float64) - 0.5)
+                       * torch.tensor([0, 0, 0] + [1] * 29, dtype=torch.float64))
+    patches = dummy.posed_patches(pose)[0]
+    skinned = dummy.vertices(pose)[0][dummy.faces]
+    rigid = (dummy.vertex_segments[dummy.faces] == dummy.fields.face_segments[:, None]).all(-1)
+    assert rigid.float().mean() > 0.75  # the rest are seam triangles (78 %: the union cuts many small ones there)
+    assert torch.allclose(patches[rigid], skinned[rigid], atol=1e-12)
+    rest = dummy.posed_patches(dummy.standing_pose()[None])[0]
+    assert torch.allclose(rest, dummy.rest_vertices[dummy.faces], atol=1e-12)
+    assert not math.isnan(float(patches.sum()))

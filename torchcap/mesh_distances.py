@@ -1,0 +1,291 @@
+"""Distances from points to the mesh dummy's surface, by per-segment surface patches.
+
+Every triangle belongs to the patch of one segment: the child-most segment among its three
+vertices' segments (a seam triangle, between a limb's ring and its parent's, belongs to the limb).
+A patch moves rigidly with its segment (:meth:`torchcap.mesh_body.MeshDummy.posed_patches`); away
+from the seams (78 % of the triangles) that is the skinned surface itself. In its segment's rest
+frame a patch is fixed, so each segment gets, once, a lattice (spacing ``h``, reaching ``margin``
+beyond the patch) holding at every node
+
+* the squared distance to the patch (exact: every triangle that can be nearest is tested), and
+* the candidate triangles of the node's cube: every triangle within ``h sqrt(3)`` of the nearest
+  distance, which by the triangle inequality contains the nearest triangle of *any* point of the cube.
+
+A query point is answered in two steps:
+
+* **which segment** (no gradient): the squared distance to each patch, interpolated trilinearly from
+  its lattice in the point's local frame (beyond a lattice, the distance to it is added); the nearest
+  patch is the segment the point is assigned to (the paper's ``S_j``). Squared distances are smooth
+  across the surface, so the interpolation errs by at most ``h^2 / 4`` there;
+* **how far** (exact, differentiable): the squared distance to the nearest candidate triangle of the
+  lattice node nearest to the point (:func:`nearest_patch_face`, :func:`face_sq_distance`). Inside the
+  lattice this is exactly the distance to the segment's patch.
+
+:func:`patch_distances_reference` is the slow, obvious version (every point against every triangle
+of every patch) the tests compare with.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+DTYPE = torch.float64
+
+
+def point_triangle(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor):
+    """Closest point of triangles ``(a, b, c)`` to points ``p`` (all ``(*, 3)``): squared distance ``(*)``
+    and the closest point ``(*, 3)``.
+
+    The closest point is the projection onto the plane when it falls inside the triangle (edges
+    included), otherwise the nearest of the three edges' closest points. Differentiable everywhere
+    (no square roots; degenerate triangles fall back to their edges).
+    """
+    ab, bc, ca = b - a, c - b, a - c
+    n = torch.cross(ab, -ca, dim=-1)
+    nn = (n * n).sum(-1)
+    inside = ((torch.cross(ab, p - a, dim=-1) * n).sum(-1) >= 0) & \
+             ((torch.cross(bc, p - b, dim=-1) * n).sum(-1) >= 0) & \
+             ((torch.cross(ca, p - c, dim=-1) * n).sum(-1) >= 0) & (nn > 1e-30)
+    height = ((p - a) * n).sum(-1) / torch.where(nn > 1e-30, nn, torch.ones_like(nn))
+    q_plane = p - height[..., None] * n
+    best_q, best_d = None, None
+    for u, e in ((a, ab), (b, bc), (c, ca)):
+        ee = (e * e).sum(-1)
+        t = (((p - u) * e).sum(-1) / torch.where(ee > 1e-30, ee, torch.ones_like(ee))).clamp(0.0, 1.0)
+        q = u + t[..., None] * e
+        d = ((p - q) ** 2).sum(-1)
+        if best_q is None:
+            best_q, best_d = q, d
+        else:
+            closer = d < best_d
+            best_q = torch.where(closer[..., None], q, best_q)
+            best_d = torch.where(closer, d, best_d)
+    q = torch.where(inside[..., None], q_plane, best_q)
+    return ((p - q) ** 2).sum(-1), q
+
+
+@dataclass
+class PatchFields:
+    """Per-segment lattices of a mesh's surface patches (see the module docstring).
+
+    Attributes:
+        origin: ``(J, 3)`` local position of each lattice's first node.
+        shape: ``(J, 3)`` long, nodes along x, y, z.
+        spacing: node spacing ``h`` (m), the same for every segment.
+        offset: ``(J,)`` long, where each segment's nodes start in the flat node tables.
+        sq: ``(N,)`` squared distance of every node to its segment's patch.
+        cand_start: ``(N + 1,)`` long; node ``n``'s candidate faces are ``cand[cand_start[n]:cand_start[n + 1]]``:
+            every patch triangle whose distance from the node is within ``h sqrt(3)`` of the nearest's, so
+            that for any point of the node's cube (side ``h``) the patch's nearest triangle is among them.
+        cand: ``(K,)`` int16 face indices.
+        face_segments: ``(F,)`` long, the segment whose patch each face belongs to.
+    """
+
+    origin: torch.Tensor
+    shape: torch.Tensor
+    spacing: float
+    offset: torch.Tensor
+    sq: torch.Tensor
+    cand_start: torch.Tensor
+    cand: torch.Tensor
+    face_segments: torch.Tensor
+
+    def tensors(self) -> dict:
+        """The fields as a flat dict of tensors (for the cache)."""
+        return {"origin": self.origin, "shape": self.shape, "spacing": torch.tensor(self.spacing, dtype=DTYPE),
+                "offset": self.offset, "sq": self.sq, "cand_start": self.cand_start, "cand": self.cand,
+                "face_segments": self.face_segments}
+
+    def volumes(self, dtype: torch.dtype) -> torch.Tensor:
+        """``(J, 1, X, Y, Z)`` every segment's node values, padded to the largest lattice (cached per dtype)."""
+        cache = self.__dict__.setdefault("_volumes", {})
+        if dtype not in cache:
+            big = self.shape.amax(0)
+            out = torch.zeros(self.shape.shape[0], 1, *big.tolist(), dtype=dtype)
+            for j, (n, shape) in enumerate(zip(self.offset.tolist(), self.shape.tolist())):
+                size = shape[0] * shape[1] * shape[2]
+                out[j, 0, :shape[0], :shape[1], :shape[2]] = self.sq[n:n + size].reshape(shape).to(dtype)
+            cache[dtype] = out
+        return cache[dtype]
+
+    @classmethod
+    def from_tensors(cls, t: dict) -> "PatchFields":
+        return cls(t["origin"], t["shape"], float(t["spacing"]), t["offset"], t["sq"], t["cand_start"], t["cand"],
+                   t["face_segments"])
+
+
+def face_segments(faces: torch.Tensor, vertex_segments: torch.Tensor) -> torch.Tensor:
+    """``(F,)`` the patch of every face: the highest-numbered (child-most) segment among its vertices'."""
+    return vertex_segments[faces].max(-1).values
+
+
+def build_fields(rest_vertices: torch.Tensor, faces: torch.Tensor, vertex_segments: torch.Tensor,
+                 rest_joints: torch.Tensor, spacing: float = 0.015, margin: float = 0.12,
+                 chunk: int = 2048) -> PatchFields:
+    """Build the lattices of every segment's patch in its rest frame (local = rest position - rest joint)."""
+    fseg = face_segments(faces, vertex_segments)
+    n_seg = rest_joints.shape[0]
+    origins, shapes, offsets, sqs, counts, cands = [], [], [], [], [], []
+    total = 0
+    band = spacing * 3 ** 0.5
+    for j in range(n_seg):
+        ids = (fseg == j).nonzero()[:, 0]
+        tri = rest_vertices[faces[ids]] - rest_joints[j]  # (T, 3, 3) local
+        lo = tri.reshape(-1, 3).amin(0) - margin
+        hi = tri.reshape(-1, 3).amax(0) + margin
+        shape = torch.ceil((hi - lo) / spacing).long() + 1
+        axes = [lo[k] + spacing * torch.arange(int(shape[k]), dtype=DTYPE) for k in range(3)]
+        nodes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        sq, count, near = _near_triangles(nodes, tri, band, chunk)
+        origins.append(lo)
+        shapes.append(shape)
+        offsets.append(total)
+        sqs.append(sq)
+        counts.append(count)
+        cands.append(ids[near])
+        total += nodes.shape[0]
+    start = torch.cat([torch.zeros(1, dtype=torch.long), torch.cat(counts).cumsum(0)])
+    return PatchFields(torch.stack(origins), torch.stack(shapes), spacing, torch.tensor(offsets), torch.cat(sqs),
+                       start, torch.cat(cands).to(torch.int16), fseg)
+
+
+def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: int):
+    """Exact squared distance ``(N,)`` of nodes to the nearest of triangles ``(T, 3, 3)``, and the triangles
+    within ``band`` of the nearest distance: counts ``(N,)`` and indices ``(sum counts,)`` node by node.
+
+    Only triangles whose bounding sphere reaches within ``band`` of the nearest vertex's distance are tested.
+    """
+    centre = tri.mean(1)  # (T, 3)
+    radius = (tri - centre[:, None]).norm(dim=-1).amax(1)  # (T,)
+    verts = tri.reshape(-1, 3)
+    sq_out = torch.empty(nodes.shape[0], dtype=DTYPE)
+    counts, near = [], []
+    for s in range(0, nodes.shape[0], chunk):
+        x = nodes[s:s + chunk]
+        upper = torch.cdist(x, verts).amin(1)  # a vertex is a point of the patch
+        lower = torch.cdist(x, centre) - radius
+        pi, ti = (lower <= upper[:, None] + band + 1e-9).nonzero(as_tuple=True)
+        d, _ = point_triangle(x[pi], tri[ti, 0], tri[ti, 1], tri[ti, 2])
+        best = torch.full((x.shape[0],), float("inf"), dtype=DTYPE).scatter_reduce(0, pi, d, "amin")
+        keep = d.sqrt() <= best[pi].sqrt() + band + 1e-9  # pairs are ordered by node
+        sq_out[s:s + chunk] = best
+        counts.append(torch.bincount(pi[keep], minlength=x.shape[0]))
+        near.append(ti[keep])
+    return sq_out, torch.cat(counts), torch.cat(near)
+
+
+def _cell(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
+    """Lattice cell of local points ``(*, 3)`` of segments ``seg`` ``(*)``: flat index of its first node,
+    the interpolation weights ``(*, 3)`` in it, the lattice strides ``(*, 3)``, the flat index of the
+    node nearest to the point, and the distance ``(*)`` from the point to the lattice box (0 inside)."""
+    h = fields.spacing
+    origin = fields.origin.to(local.dtype)[seg]
+    shape = fields.shape[seg]
+    top = origin + h * (shape - 1).to(local.dtype)
+    clamped = torch.maximum(torch.minimum(local, top), origin)
+    outside = (local - clamped).norm(dim=-1)
+    g = (clamped - origin) / h
+    base = torch.minimum(g.floor().long(), shape - 2).clamp_min(0)
+    frac = (g - base.to(g.dtype)).clamp(0.0, 1.0)
+    strides = torch.stack([shape[..., 1] * shape[..., 2], shape[..., 2], torch.ones_like(shape[..., 2])], -1)
+    first = fields.offset[seg] + (base * strides).sum(-1)
+    nearest = fields.offset[seg] + (torch.minimum(g.round().long(), shape - 1) * strides).sum(-1)
+    return first, frac, strides, nearest, outside
+
+
+_CORNERS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=torch.long)  # (8, 3)
+
+
+def field_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
+    """Interpolated squared distance ``(*)`` of local points ``(*, 3)`` to the patches of segments ``seg`` ``(*)``
+    (no gradient; beyond a lattice the distance to it is added to the boundary value's root)."""
+    first, frac, strides, _, outside = _cell(fields, local, seg)
+    idx = first[..., None] + (_CORNERS * strides[..., None, :]).sum(-1)  # (*, 8)
+    w = torch.where(_CORNERS.bool(), frac[..., None, :], 1 - frac[..., None, :]).prod(-1)  # (*, 8)
+    sq = (fields.sq.to(local.dtype)[idx] * w).sum(-1)
+    return torch.where(outside > 0, (sq.clamp_min(0).sqrt() + outside) ** 2, sq)
+
+
+def field_sq_distance_all(fields: PatchFields, local: torch.Tensor) -> torch.Tensor:
+    """:func:`field_sq_distance` of points ``(P, J, 3)`` given in every segment's frame, to every segment's
+    patch: ``(P, J)``, by one trilinear ``grid_sample`` over the padded lattices (no gradient)."""
+    vol = fields.volumes(local.dtype)  # (J, 1, X, Y, Z)
+    h = fields.spacing
+    origin = fields.origin.to(local.dtype)  # (J, 3)
+    last = (fields.shape - 1).to(local.dtype)  # (J, 3)
+    g = (local - origin) / h  # (P, J, 3) in node units
+    clamped = torch.minimum(g.clamp_min(0.0), last)
+    outside = h * (g - clamped).norm(dim=-1)  # (P, J)
+    size = torch.tensor(vol.shape[2:], dtype=local.dtype) - 1
+    grid = (2 * clamped / size - 1).flip(-1)  # grid_sample's last axis indexes the volume's last dimension
+    sq = torch.nn.functional.grid_sample(vol, grid.permute(1, 0, 2)[:, None, None], mode="bilinear",
+                                         padding_mode="border", align_corners=True)[:, 0, 0, 0].T  # (P, J)
+    return torch.where(outside > 0, (sq.clamp_min(0).sqrt() + outside) ** 2, sq)
+
+
+def patch_triangles(rest_vertices: torch.Tensor, faces: torch.Tensor, face_seg: torch.Tensor,
+                    rest_joints: torch.Tensor) -> torch.Tensor:
+    """``(F, 3, 3)`` every face in the rest frame of the segment whose patch it belongs to."""
+    return rest_vertices[faces] - rest_joints[face_seg][:, None]
+
+
+def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor,
+                       triangles: torch.Tensor) -> torch.Tensor:
+    """The face ``(P,)`` of each point's segment patch nearest to it (exact; no gradient).
+
+    Args:
+        local: ``(P, 3)`` the points in their segment's rest frame.
+        seg: ``(P,)`` each point's segment.
+        triangles: ``(F, 3, 3)`` :func:`patch_triangles`.
+    """
+    with torch.no_grad():
+        _, _, _, node, _ = _cell(fields, local, seg)
+        start, stop = fields.cand_start[node], fields.cand_start[node + 1]
+        count = stop - start
+        point = torch.repeat_interleave(torch.arange(local.shape[0]), count)  # (Q,) pair -> point
+        first = torch.cumsum(count, 0) - count
+        face = fields.cand[start[point] + torch.arange(point.shape[0]) - first[point]].long()  # (Q,)
+        tri = triangles.to(local.dtype)[face]  # (Q, 3, 3)
+        d, _ = point_triangle(local[point], tri[:, 0], tri[:, 1], tri[:, 2])
+        best = torch.full((local.shape[0],), float("inf"), dtype=d.dtype).scatter_reduce(0, point, d, "amin")
+        hit = (d <= best[point]).nonzero()[:, 0]
+        pick = torch.full((local.shape[0],), point.shape[0], dtype=torch.long).scatter_reduce(0, point[hit], hit, "amin")
+        return face[pick]
+
+
+def face_sq_distance(local: torch.Tensor, triangles: torch.Tensor, face: torch.Tensor):
+    """Exact squared distance ``(P,)`` of points given in their segment's rest frame ``(P, 3)`` to one patch
+    face each (``face`` ``(P,)`` of :func:`patch_triangles`), differentiable in the points; and whether each
+    point lies on the face's outer side ``(P,)``."""
+    with torch.no_grad():
+        t = triangles.to(local.dtype)[face]  # (P, 3, 3)
+        _, q = point_triangle(local, t[:, 0], t[:, 1], t[:, 2])
+        normal = torch.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], dim=-1)
+        outside = ((local - q) * normal).sum(-1) > 0
+    # the closest point's own motion does not change the distance to first order: d(|p - q|^2)/dp = 2 (p - q)
+    return ((local - q) ** 2).sum(-1), outside
+
+
+def patch_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, triangles: torch.Tensor):
+    """Exact squared distance ``(P,)`` of points (in their segment's rest frame, ``(P, 3)``) to their segment's
+    patch, differentiable (:func:`nearest_patch_face` then :func:`face_sq_distance`); also the face and the
+    outside flag ``(P,)``."""
+    face = nearest_patch_face(fields, local.detach(), seg, triangles)
+    sq, outside = face_sq_distance(local, triangles, face)
+    return sq, face, outside
+
+
+def patch_distances_reference(points: torch.Tensor, triangles: torch.Tensor, face_seg: torch.Tensor,
+                              n_segments: int) -> torch.Tensor:
+    """Slow reference: squared distance ``(N, J)`` of world points ``(N, 3)`` to every segment's posed patch,
+    every point against every triangle; ``triangles`` ``(F, 3, 3)`` are the faces posed rigidly with their
+    patch's segment (world coordinates)."""
+    out = torch.full((points.shape[0], n_segments), float("inf"), dtype=points.dtype)
+    for f in range(triangles.shape[0]):
+        a, b, c = (triangles[f, k].expand_as(points) for k in range(3))
+        d, _ = point_triangle(points, a, b, c)
+        j = int(face_seg[f])
+        out[:, j] = torch.minimum(out[:, j], d)
+    return out
