@@ -27,7 +27,7 @@ bench: $(STAMP)
 	$(BIN)/torchcap bench all --out reports/bench.md
 
 # The paper reproduced: each sweep config's results and report, recomputed from scratch into reports/<name>/.
-REPORTS := table1 table3 arrangements objectives
+REPORTS := table1 table3 arrangements objectives table4-7
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
 		rm -rf reports/$$name && \

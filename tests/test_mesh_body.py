@@ -151,3 +151,11 @@ def test_every_segment_axis_lies_inside_the_surface(dummy):
         pts = (sk.joints[0] + t * (sk.ends[0] - sk.joints[0])).reshape(-1, 3).numpy()
         inside = _inside_by_ray_parity(dummy.vertices(p)[0].numpy(), dummy.faces.numpy(), pts)
         assert inside.all(), f"{(~inside).sum()} axis points outside the surface"
+
+
+def test_vectorised_kinematics_equal_the_segment_by_segment_version(dummy):
+    gen = torch.Generator().manual_seed(8)
+    poses = random_poses(gen, 16, dummy, spread=1.0)
+    a, b = dummy(poses), dummy.forward_reference(poses)
+    for x, y in ((a.joints, b.joints), (a.rotations, b.rotations), (a.ends, b.ends)):
+        assert torch.allclose(x, y, rtol=0, atol=1e-13)

@@ -122,9 +122,13 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     return out.reshape(-1, h, w)
 
 
-def render_dummy(dummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 16) -> torch.Tensor:
+def render_dummy(dummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 2) -> torch.Tensor:
     """Silhouettes ``(T, C, H, W)`` of the mesh dummy's postures ``(T, 32)``, as :func:`torchcap.silhouettes.render`
-    (one rig, or one per frame of the same camera count; frames sharing a rig are rendered together)."""
+    (one rig, or one per frame of the same camera count; frames sharing a rig are rendered ``chunk`` at a time).
+
+    The bounding-box pass gains nothing from more frames per pass (its tables outgrow the caches): 16 frames
+    of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2, 4, 8 and 16 frames per pass.
+    """
     n = poses.shape[0]
     rig_list = rigs if isinstance(rigs, list) else [rigs] * n
     if len(rig_list) != n:

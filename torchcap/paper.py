@@ -45,8 +45,8 @@ TABLE2 = {
 }
 
 def _mesh_table(motion: str, rows: dict) -> dict:
-    """Tables 4-7 (mean, maximum, minimum, standard deviation per voxel size); variance is the std squared."""
-    return {(motion, "P1+top", voxel): {"mean": mean, "max": mx, "min": mn, "std": std, "variance": std * std}
+    """Tables 4-7: mean, maximum, minimum and standard deviation per voxel size (no variance)."""
+    return {(motion, "P1+top", voxel): {"mean": mean, "max": mx, "min": mn, "std": std}
             for voxel, (mean, mx, mn, std) in rows.items()}
 
 

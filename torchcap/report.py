@@ -103,8 +103,8 @@ def write_report(out: str | Path) -> Path:
              f"{', '.join(config.get('fit', {}).get('objective', ['paper']))}). "
              + ("Errors are the paper's vertex error for this body (section 4.4: the mean distance between corresponding "
                 "vertices of the true and recovered meshes), in mm; the posture error over its segment axes (section "
-                "4.2) is given beside it. " if body_name == "mesh" else "Posture errors are the paper's (section 4.2), in mm; ")
-             + "standard deviations are over frames (population). "
+                "4.2) is given beside it. " if body_name == "mesh" else "Posture errors are the paper's (section 4.2), in mm. ")
+             + "Standard deviations are over frames (population). "
              "Published values are the paper's tables for the same motion, rig and voxel size.", ""]
     comparisons = []
     for motion, by_motion in wide.groupby("motion", sort=False):
@@ -149,7 +149,7 @@ def _summary_section(motion, objective, group, body_name):
         cells = [STAT_LABELS[stat]]
         for c in configs:
             cell = f"{ours[c][stat]:.2f}"
-            if paper[c]:
+            if paper[c] and stat in paper[c]:  # Tables 4-7 give no variance
                 cell += f" ({paper[c][stat]:.2f})"
             cells.append(cell)
         rows.append(cells)

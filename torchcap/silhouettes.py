@@ -243,7 +243,7 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
     if isinstance(body, MeshDummy):
         from torchcap.mesh_render import render_dummy
 
-        return render_dummy(body, poses, rigs, chunk)
+        return render_dummy(body, poses, rigs)  # its own frames-per-pass default
     poses = poses.to(DTYPE)
     n = poses.shape[0]
     rig_list = rigs if isinstance(rigs, list) else [rigs] * n
