@@ -175,3 +175,47 @@ def test_render_capture_and_mesh_commands(tmp_path, capsys, dummy):
     assert len(mesh.faces) == len(dummy.faces) and mesh.is_watertight
     with pytest.raises(Exception):
         read_poses(fitted, body="simple")
+
+
+def test_subset_keeps_each_centres_triangle(dummy):
+    """When rows stop, the running rows' objective keeps their centres' triangles and search schedule."""
+    gen = torch.Generator().manual_seed(2)
+    tri = dummy.posed_patches(dummy.standing_pose()[None])[0]
+    pts = tri[torch.randint(0, tri.shape[0], (40,), generator=gen)].mean(1) + 0.01
+    points = torch.stack([pts[:20], pts[20:]])
+    targets = FitTargets(points, torch.ones(2, 20, dtype=torch.bool))
+    objective = Objective(dummy, targets, FitConfig().resolved("mesh"))
+    poses = dummy.standing_pose()[None].repeat(2, 1).float()
+    full = objective(poses)
+    part = objective.subset(torch.tensor([1]))
+    assert torch.equal(part._face, objective._face[20:]) and part._calls == objective._calls
+    assert torch.allclose(part(poses[1:]), full[1:])
+
+
+def test_mesh_report_statistics_against_table_4(tmp_path):
+    """Known vertex errors 1..42 for the mesh walk, P1+top, 35 mm: Table 4 beside them (it gives no variance)."""
+    from torchcap.report import write_report
+    from torchcap.sweep import Store, parse_config, plan
+
+    out = tmp_path / "hand"
+    config = parse_config({"body": "mesh", "motions": ["walk"], "rigs": ["P1+top"], "voxel_mm": [35]})
+    store = Store(out, config)
+    store.open()
+    frame = np.arange(42)
+    table = pd.DataFrame({"motion": "walk", "rig": "P1+top", "n_cameras": 5, "voxel_mm": 35.0, "objective": "paper",
+                          "frame": frame, "volume_ratio": 1.2, "posture_error_mm": 5.0, "vertex_error_mm": frame + 1.0,
+                          "objective_D": 0.5, "iterations": 50, "inner_voxels": 200, "boundary_voxels": 900,
+                          "hull_volume_m3": 0.072, "true_volume_m3": 0.06, "render_ms": 40.0, "carve_ms": 4.0,
+                          "fit_ms": 100.0})
+    for name in segment_names("mesh"):
+        table[name] = 10.0
+    truth = motion("walk", MeshDummy()).numpy()
+    for k, name in enumerate(parameter_names("mesh")):
+        table[name] = truth[:, k]
+    store.save(plan(config)[0], "paper", table)
+    text = write_report(out).read_text()
+    assert "Vertex error (mm) over 42 frames; in brackets the paper's published value (Table 4)." in text
+    assert "| Mean | 21.50 (16.31) |" in text and "| Maximum | 42.00 (23.25) |" in text
+    assert "| Variance | 146.92 |" in text
+    assert "| posture error (axes), mean | 5.00 |" in text
+    assert "5.19 mm worse than the paper's mean" in text

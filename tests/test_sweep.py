@@ -277,6 +277,7 @@ def test_report_statistics_and_paper_values_on_a_hand_made_table(tmp_path):
     assert "| Minimum | 1.00 (7.16) |" in text and "| Maximum | 42.00 (15.30) |" in text
     assert "11.24 mm worse than the paper's mean" in text
     assert "paper (Table 2), P1+top, 50 mm" in text
+    assert "in brackets the paper's published value (Table 1)." in text
 
 
 def test_demo_writes_a_report(tmp_path, capsys):

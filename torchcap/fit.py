@@ -283,7 +283,8 @@ class Objective:
             self.focal = self.rigs.K[..., 0, 0].to(dt)  # (B, C)
 
     def subset(self, rows: torch.Tensor) -> "Objective":
-        """The same objective for some rows ``(R,)`` only (the mesh dummy's triangles of their centres kept)."""
+        """The same objective for some of its rows ``(R,)`` (ascending) only; the mesh dummy's triangle of each
+        kept centre and the search schedule carry on."""
         out = Objective(self.body, self.targets.select(rows), self.config)
         if self._face is not None:
             keep = torch.isin(self.rows, rows)
@@ -300,13 +301,12 @@ class Objective:
         return values.new_zeros(self.n_rows).index_add(0, self.rows, values)
 
     def _closest(self, sk, surfaces: bool, exact: bool = False):
-        """Squared distance ``(P,)`` of each centre to its closest segment, that segment ``(P,)``, and the
-        signed distance ``(P,)`` (positive outside; surfaces only, else None).
+        """Squared distance ``(P,)`` of each centre to its closest segment, that segment ``(P,)``, and a third
+        value: the signed distance ``(P,)`` (positive outside) for the simple dummy's surfaces, whether each
+        centre is outside ``(P,)`` (booleans) for the mesh dummy's, None for axes (:meth:`_huber` takes either).
 
         The assignment is found without gradients over all segments; the distance to the
         assigned segment alone is then recomputed with gradients (same value, 14x less autograd).
-        For the mesh dummy the signed distance is ``+-sqrt`` of the squared one, formed only where
-        a caller needs it (:meth:`_huber`).
         """
         if surfaces and self.mesh:
             return self._mesh_closest(sk, exact)
@@ -519,8 +519,13 @@ def _adam(body, objective, start, active, lr, cap, config):
     for _ in range(cap):
         opt.zero_grad(set_to_none=True)
         idx = active.nonzero()[:, 0]
-        if evaluated is None or not torch.equal(idx, evaluated):  # the running rows changed
-            running = objective if len(idx) == rows else objective.subset(idx)
+        if evaluated is None or not torch.equal(idx, evaluated):  # the running rows changed (they only ever stop)
+            if len(idx) == rows:
+                running = objective
+            elif evaluated is None:
+                running = objective.subset(idx)
+            else:  # from the objective that ran last, so its per-centre state (the mesh's triangles) carries on
+                running = running.subset(torch.searchsorted(evaluated, idx))
             evaluated = idx
         loss = running(params[idx])  # (R,)
         current = torch.full((rows,), float("inf"), dtype=dt)

@@ -61,10 +61,10 @@ TABLE7 = _mesh_table("gymnastics", {25: (18.57, 29.42, 12.22, 1.28), 35: (17.93,
                                     45: (18.57, 30.90, 9.52, 4.42)})
 MESH_TABLES = {**TABLE4, **TABLE5, **TABLE6, **TABLE7}
 
-#: Where each published figure comes from, for captions.
-SOURCES = {**{k: "Table 1" for k in TABLE1}, **{k: "Table 3" for k in TABLE3},
-           **{k: "Table 4" for k in TABLE4}, **{k: "Table 5" for k in TABLE5},
-           **{k: "Table 6" for k in TABLE6}, **{k: "Table 7" for k in TABLE7}}
+#: Where each published figure comes from, for captions: keys ``(body, motion, rig, voxel_mm)``.
+SOURCES = {**{("simple", *k): "Table 1" for k in TABLE1}, **{("simple", *k): "Table 3" for k in TABLE3},
+           **{("mesh", *k): "Table 4" for k in TABLE4}, **{("mesh", *k): "Table 5" for k in TABLE5},
+           **{("mesh", *k): "Table 6" for k in TABLE6}, **{("mesh", *k): "Table 7" for k in TABLE7}}
 
 #: What the paper reports about the arrangements (Fig. 11 gives D curves without units, so no numbers).
 ARRANGEMENTS = (

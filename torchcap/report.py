@@ -159,7 +159,7 @@ def _summary_section(motion, objective, group, body_name):
     have_paper = any(paper.values())
     measure = "Vertex error" if err == "vertex_error_mm" else "Posture error"
     caption = (f"{measure} (mm) over {group['frame'].nunique()} frames; "
-               + ("in brackets the paper's published value (" + ", ".join(sorted({SOURCES[(motion, r, int(v))]
+               + ("in brackets the paper's published value (" + ", ".join(sorted({SOURCES[(body_name, motion, r, int(v))]
                   for (r, v) in configs if paper[(r, v)]})) + ")." if have_paper else "no published values for these."))
     compared = []
     for c in configs:

@@ -454,9 +454,9 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
 
     Returns ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` and ``fit_ms (T,)`` (batched wall time).
     """
+    from torchcap.bodies import initial_heading
     from torchcap.cameras import RigBatch
     from torchcap.fit import capture, make_targets
-    from torchcap.bodies import initial_heading
 
     n_frames = masks.shape[0]
     view = [rig_names.index(r) for r, _ in task.groups]
@@ -498,8 +498,8 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
     if done < n_frames:
         previous = state["poses"][-1] if done else None
         before = state["poses"][-2] if done > 1 else None
-        capture(body, targets(), initial_heading(config.body, task.motion, first_frame), config.fit_config(objective), progress=record,
-                previous=previous, before=before)
+        capture(body, targets(), initial_heading(config.body, task.motion, first_frame), config.fit_config(objective),
+                progress=record, previous=previous, before=before)
     return {"poses": torch.stack(state["poses"]), "D": torch.stack(state["D"]),
             "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
 
