@@ -139,7 +139,6 @@ def test_sweep_with_the_mesh_body(tmp_path):
     poses = pd.read_csv(tmp_path / "out" / "poses.csv")
     assert list(poses.columns[6:]) == parameter_names("mesh")
     assert np.isfinite(table["vertex_error_mm"]).all()
-    report = (tmp_path / "out" / "report.md").read_text() if (tmp_path / "out" / "report.md").exists() else None
     from torchcap.report import write_report
 
     report = write_report(tmp_path / "out").read_text()
