@@ -16,8 +16,9 @@ from torchcap.grid import VoxelGrid
 from torchcap.io import read_poses
 from torchcap.mesh_body import vertex_error
 from torchcap.mesh_motions import motion
-from torchcap.mesh_render import render_dummy, render_mesh_camera
+from torchcap.mesh_render import render_mesh_camera
 from torchcap.rigs import preset
+from torchcap.silhouettes import render
 from torchcap.sweep import MESH_RESULT_COLUMNS, run
 
 
@@ -53,7 +54,7 @@ def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
     picks = torch.randint(0, tri.shape[0], (300,), generator=gen)
     on_surface = torch.cat([tri[picks[:100], 0], 0.5 * (tri[picks[100:200], 0] + tri[picks[200:], 1]),
                             tri[picks[200:]].mean(1)])
-    masks = render_dummy(dummy, dummy.standing_pose()[None], preset("P1+top"))
+    masks = render(dummy, dummy.standing_pose()[None], preset("P1+top"))
     rigs = RigBatch.stack([preset("P1+top")])
     for objective in ("paper", "axis", "improved"):
         targets = _targets(on_surface)
@@ -72,7 +73,7 @@ def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
 def carved(dummy):
     poses = motion("walk", dummy)[[0, 1]]
     rig = preset("P1+top")
-    masks = render_dummy(dummy, poses, rig)
+    masks = render(dummy, poses, rig)
     hulls = carve(masks, RigBatch.stack([rig, rig]), [VoxelGrid.from_bounds(voxel_size=0.035)])
     return poses, rig, masks, hulls
 

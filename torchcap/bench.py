@@ -138,7 +138,7 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
     hulls = carve(sils, rigs, grids)  # frame-major: frame f, grid g at f * G + g
     per_frame = [hulls[f * len(grids):(f + 1) * len(grids)] for f in range(frames)]
     one = RigBatch.stack([rig])
-    lines += [f"| objective | fit ms per (row, frame), median over frames {1}-{frames - 1} | iterations per frame (mean) "
+    lines += [f"| objective | fit ms per (row, frame), median over frames 1-{frames - 1} | iterations per frame (mean) "
               "| vertex error (mm), " + ", ".join(f"{mm} mm" for mm in voxels_mm) + " |", "| --- | --- | --- | --- |"]
     for objective in objectives:
         def targets(objective=objective):

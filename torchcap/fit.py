@@ -271,7 +271,7 @@ class Objective:
             raise TorchcapError(f"weights must be {n_seg} positive numbers, one per segment of the body, "
                                 f"got {len(weights)}")
         self.weights = torch.tensor(weights, dtype=dt)
-        self.radii = _axis_radii(body).to(dt)
+        self.radii = axis_radii(body).to(dt)
         if config.objective == "improved":
             if targets.distance_maps is None:
                 raise TorchcapError("the improved objective needs the silhouettes and cameras of every fit row")
@@ -392,7 +392,7 @@ def _detached(sk):
     return Skeleton(sk.starts.detach(), sk.ends.detach(), sk.frames.detach())
 
 
-def _axis_radii(body) -> torch.Tensor:
+def axis_radii(body) -> torch.Tensor:
     """``(J,)`` the radius subtracted from axis distances by the axis variant: the segments' radii (the simple
     dummy's trunk: its mean half width), the mesh dummy's mean vertex distance from each axis."""
     if isinstance(body, MeshDummy):

@@ -20,6 +20,11 @@ from torchcap.errors import TorchcapError
 
 TILE = 16
 
+#: Frames rendered per pass by :func:`torchcap.silhouettes.render`: the bounding-box pass gains nothing from more
+#: (its tables outgrow the caches): 16 frames of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2,
+#: 4, 8 and 16 frames per pass.
+FRAMES_PER_PASS = 2
+
 
 def _normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
     """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre."""
@@ -120,30 +125,6 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
             flat = frame_id[s:s + step, None] * (h * w) + pix
             out[flat[hit]] = True
     return out.reshape(-1, h, w)
-
-
-def render_dummy(dummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 2) -> torch.Tensor:
-    """Silhouettes ``(T, C, H, W)`` of the mesh dummy's postures ``(T, 32)``, as :func:`torchcap.silhouettes.render`
-    (one rig, or one per frame of the same camera count; frames sharing a rig are rendered ``chunk`` at a time).
-
-    The bounding-box pass gains nothing from more frames per pass (its tables outgrow the caches): 16 frames
-    of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2, 4, 8 and 16 frames per pass.
-    """
-    n = poses.shape[0]
-    rig_list = rigs if isinstance(rigs, list) else [rigs] * n
-    if len(rig_list) != n:
-        raise ValueError(f"{len(rig_list)} rigs for {n} frames")
-    w_max = int(max(int(r.sizes[:, 0].max()) for r in rig_list))
-    h_max = int(max(int(r.sizes[:, 1].max()) for r in rig_list))
-    out = torch.zeros(n, len(rig_list[0]), h_max, w_max, dtype=torch.bool)
-    groups: dict[int, list[int]] = {}
-    for i, r in enumerate(rig_list):
-        groups.setdefault(id(r), []).append(i)
-    for frame_ids in groups.values():
-        for part in torch.tensor(frame_ids).split(chunk):
-            sil = render_mesh(dummy.vertices(poses[part].to(DTYPE)), dummy.faces, rig_list[frame_ids[0]])
-            out[part, :, :sil.shape[2], :sil.shape[3]] = sil
-    return out
 
 
 def render_mesh(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig) -> torch.Tensor:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import torch
 
@@ -207,19 +206,3 @@ def motion(name: str, body: SimpleDummy | None = None) -> torch.Tensor:
     if name not in MOTIONS:
         raise TorchcapError(f"unknown motion {name!r}; choose from {', '.join(MOTIONS)}")
     return MOTIONS[name](body or SimpleDummy())
-
-
-def initial_heading(name: str, frame: int = 0) -> float:
-    """The subject's facing direction (rad) at ``frame`` of a built-in motion.
-
-    This is the one piece of prior knowledge a capture may use ("almost the same
-    global orientation", section 3.5): it starts the fit of the first frame and
-    nothing else.
-    """
-    return float(motion(name)[frame, 3])
-
-
-@lru_cache(maxsize=None)
-def motion_length(name: str) -> int:
-    """Frames of a built-in motion (generated once per name)."""
-    return motion(name).shape[0]

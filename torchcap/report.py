@@ -250,10 +250,10 @@ def _parts_section(out, plt, motion, objective, group, body_name):
 
 
 def _skeleton(body, poses: np.ndarray):
-    from torchcap.fit import _axis_radii
+    from torchcap.fit import axis_radii
 
     sk = body(torch.tensor(poses, dtype=torch.float64))
-    return sk.starts.numpy(), sk.ends.numpy(), _axis_radii(body).numpy()
+    return sk.starts.numpy(), sk.ends.numpy(), axis_radii(body).numpy()
 
 
 def _draw(ax, starts, ends, radii, color, view):

@@ -223,14 +223,14 @@ def render_camera(prims: Primitives, starts: torch.Tensor, frames: torch.Tensor,
     return out.reshape(n_frames, h, w)
 
 
-def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 16) -> torch.Tensor:
+def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int | None = None) -> torch.Tensor:
     """Binary silhouettes of postures seen by a rig.
 
     Args:
         poses: ``(T, 32)`` postures.
         rigs: one :class:`Rig` for every frame, or a list of ``T`` rigs of the same
             camera count (a moving rig such as ORT).
-        chunk: frames posed at once.
+        chunk: frames posed at once (None: 16, or the mesh renderer's ``FRAMES_PER_PASS``).
 
     Returns:
         ``(T, C, H, W)`` booleans, ``H, W`` the largest image size of the rig (pixels
@@ -238,12 +238,11 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
 
     The mesh dummy (:class:`torchcap.mesh_body.MeshDummy`) is rendered by :mod:`torchcap.mesh_render`.
     """
+    from torchcap import mesh_render
     from torchcap.mesh_body import MeshDummy
 
-    if isinstance(body, MeshDummy):
-        from torchcap.mesh_render import render_dummy
-
-        return render_dummy(body, poses, rigs)  # its own frames-per-pass default
+    mesh = isinstance(body, MeshDummy)
+    chunk = chunk or (mesh_render.FRAMES_PER_PASS if mesh else 16)
     poses = poses.to(DTYPE)
     n = poses.shape[0]
     rig_list = rigs if isinstance(rigs, list) else [rigs] * n
@@ -252,8 +251,9 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
     n_cam = len(rig_list[0])
     w_max = int(max(int(r.sizes[:, 0].max()) for r in rig_list))
     h_max = int(max(int(r.sizes[:, 1].max()) for r in rig_list))
-    prims = dummy_primitives(body)
-    sk = body(poses)
+    if not mesh:
+        prims = dummy_primitives(body)
+        sk = body(poses)
     out = torch.zeros(n, n_cam, h_max, w_max, dtype=torch.bool)
     # frames that share a rig object are rendered together
     groups: dict[int, list[int]] = {}
@@ -262,6 +262,10 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
     for frame_ids in groups.values():
         rig = rig_list[frame_ids[0]]
         for part in torch.tensor(frame_ids).split(chunk):
+            if mesh:
+                sil = mesh_render.render_mesh(body.vertices(poses[part]), body.faces, rig)
+                out[part, :, :sil.shape[2], :sil.shape[3]] = sil
+                continue
             for c in range(n_cam):
                 w, h = (int(s) for s in rig.sizes[c])
                 out[part, c, :h, :w] = render_camera(prims, sk.starts[part], sk.frames[part], rig, c)
