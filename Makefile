@@ -28,10 +28,13 @@ bench: $(STAMP)
 
 # The paper reproduced: each sweep config's results and report, recomputed from scratch into reports/<name>/.
 REPORTS := table1 table3 arrangements objectives table4-7
+# sweeps with enough batches to spread over two worker processes (a local Dask cluster; the same numbers)
+PARALLEL := table4-7
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
+		flags=""; case " $(PARALLEL) " in *" $$name "*) flags="--workers 2";; esac; \
 		rm -rf reports/$$name && \
-		$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet || exit 1; \
+		$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet $$flags || exit 1; \
 	done
 
 clean:

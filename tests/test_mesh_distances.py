@@ -9,8 +9,9 @@ import torch
 
 from torchcap.distances import to_local_rows
 from torchcap.mesh_body import MeshDummy
-from torchcap.mesh_distances import (face_sq_distance, field_sq_distance, field_sq_distance_all, nearest_patch_face,
-                                     patch_distances_reference, patch_sq_distance, point_triangle)
+from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, face_table, field_sq_distance,
+                                     field_sq_distance_all, nearest_patch_face, patch_distances_reference,
+                                     patch_sq_distance, point_triangle)
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +49,32 @@ def test_point_triangle_hand_checked():
         assert float(sq) == pytest.approx(expected, abs=1e-15)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_closest_on_faces_equals_point_triangle(dtype):
+    """The table-driven Voronoi-region kernel against the reference over random triangles and points: points in
+    every region, exactly on edges and corners, in the plane, and degenerate triangles."""
+    gen = torch.Generator().manual_seed(3)
+    n = 6000
+    tri = torch.randn(n, 3, 3, generator=gen, dtype=torch.float64)
+    tri[:200, 2] = tri[:200, 0] + 0.5 * (tri[:200, 1] - tri[:200, 0])  # collinear
+    tri[200:300, 1] = tri[200:300, 0]  # two equal corners
+    tri[300:350] = tri[300:350, :1]  # a point
+    p = 2 * torch.randn(n, 3, generator=gen, dtype=torch.float64)
+    w = torch.rand(n, 1, generator=gen, dtype=torch.float64)
+    p[400:700] = tri[400:700, 0] + w[400:700] * (tri[400:700, 1] - tri[400:700, 0])  # on edge ab
+    p[700:1000] = tri[700:1000, 1] + w[700:1000] * (tri[700:1000, 2] - tri[700:1000, 1])  # on edge bc
+    p[1000:1100] = tri[1000:1100, 2]  # on a corner
+    bary = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    bary = bary / bary.sum(-1, keepdim=True)
+    p[1100:1400] = (bary[1100:1400, :, None] * tri[1100:1400]).sum(1)  # inside the face
+    ref_sq, ref_q = point_triangle(p, tri[:, 0], tri[:, 1], tri[:, 2])
+    sq, q = closest_on_faces(p.to(dtype), face_table(tri.to(dtype)))
+    tol = 1e-10 if dtype == torch.float64 else 2e-5
+    assert torch.allclose(sq.double(), ref_sq, rtol=tol, atol=tol)
+    assert torch.allclose(q.double(), ref_q, atol=tol * 10)
+    assert (sq[1100:1400] < tol).all() and (sq[400:1100] < tol).all()
+
+
 @pytest.mark.parametrize("where", ["face", "edge", "vertex", "off"])
 def test_gradients_are_finite_on_the_surface(where):
     a, b, c = (torch.tensor(v, dtype=torch.float64) for v in ([0, 0, 0], [1, 0, 0], [0, 1, 0]))
@@ -58,7 +85,7 @@ def test_gradients_are_finite_on_the_surface(where):
     assert torch.isfinite(g).all()
     tris = torch.stack([a, b, c])[None]
     q = p.detach()[None].clone().requires_grad_(True)
-    sq2, _ = face_sq_distance(q, tris, torch.zeros(1, dtype=torch.long))
+    sq2, _ = face_sq_distance(q, face_table(tris), torch.zeros(1, dtype=torch.long))
     (g2,) = torch.autograd.grad(sq2.sum(), q)
     assert torch.isfinite(g2).all() and torch.allclose(g2[0], g, atol=1e-12)  # 2 (p - closest point)
 
@@ -92,7 +119,7 @@ def test_patch_search_equals_brute_force(dummy, seed):
         seg = torch.full((points.shape[0],), j)
         top = fields.origin[j] + h * (fields.shape[j] - 1)
         inside = ((local[:, j] >= fields.origin[j]) & (local[:, j] <= top)).all(-1)
-        sq, face, _ = patch_sq_distance(fields, local[inside, j], seg[inside], dummy.patch_triangles)
+        sq, face, _ = patch_sq_distance(fields, local[inside, j], seg[inside], dummy.patch_table)
         assert inside.sum() > 20
         assert torch.allclose(sq, ref[inside, j], rtol=1e-9, atol=1e-14), j
         assert (fields.face_segments[face] == j).all()
@@ -128,8 +155,8 @@ def test_lattice_holds_exact_node_distances(dummy):
         mine = tri[fields.face_segments == j]
         ref = patch_distances_reference(nodes, mine, torch.zeros(len(mine), dtype=torch.long), 1)[:, 0]
         assert torch.allclose(fields.sq[fields.offset[j] + picks], ref, rtol=1e-12, atol=1e-15)
-        nearest = nearest_patch_face(fields, nodes, torch.full((200,), j), tri)
-        sq, _ = face_sq_distance(nodes, tri, nearest)
+        nearest = nearest_patch_face(fields, nodes, torch.full((200,), j), dummy.patch_table)
+        sq, _ = face_sq_distance(nodes, dummy.patch_table, nearest)
         assert torch.allclose(sq, ref, rtol=1e-12, atol=1e-15)
 
 
@@ -142,7 +169,7 @@ def test_outside_flag_matches_inside_test(dummy):
     for sign in (1.0, -1.0):
         pts = dummy.rest_vertices + sign * 0.01 * normals
         local = pts - dummy.rest_joints[seg]
-        _, _, outside = patch_sq_distance(fields, local, seg, dummy.patch_triangles)
+        _, _, outside = patch_sq_distance(fields, local, seg, dummy.patch_table)
         frac = outside.double().mean().item()
         assert (frac > 0.97) if sign > 0 else (frac < 0.03), (sign, frac)
 

@@ -219,3 +219,40 @@ def test_mesh_report_statistics_against_table_4(tmp_path):
     assert "| Variance | 146.92 |" in text
     assert "| posture error (axes), mean | 5.00 |" in text
     assert "5.19 mm worse than the paper's mean" in text
+
+
+def test_between_searches_the_objective_is_an_upper_bound(dummy):
+    """Between exact searches a centre keeps its segment and triangle: the objective is at least the exact one
+    (a fresh objective, which searches at its first call), and a call with ``exact`` equals that."""
+    gen = torch.Generator().manual_seed(3)
+    tri = dummy.posed_patches(dummy.standing_pose()[None])[0]
+    pts = tri[torch.randint(0, tri.shape[0], (300,), generator=gen)].mean(1)
+    pts = pts + 0.02 * torch.randn(300, 3, generator=gen, dtype=torch.float64)
+    targets = FitTargets(pts[None], torch.ones(1, 300, dtype=torch.bool))
+    config = FitConfig().resolved("mesh")
+    running = Objective(dummy, targets, config)
+    start = dummy.standing_pose()[None].float()
+    running(start)  # searches
+    moved = start.clone()
+    moved[0, 3:] += 0.04 * torch.randn(29, generator=gen).float()  # every joint turns by a few degrees
+    moved = dummy.clamp(moved.double()).float()
+    stale = running(moved)  # the second call: no search
+    exact = Objective(dummy, targets, config)(moved)
+    assert stale.item() >= exact.item() * (1 - 1e-5)
+    assert stale.item() > exact.item() * 1.001  # the posture moved enough for some centre's triangle to change
+    assert torch.allclose(running(moved, exact=True), exact, rtol=1e-6)
+
+
+@pytest.mark.parametrize("objective", ["paper", "improved"])
+def test_final_evaluation_is_one_exact_search(dummy, carved, objective):
+    """:meth:`Objective.final` gives the exact objective and the paper's D of a posture from one search."""
+    poses, rig, masks, hulls = carved
+    if objective == "improved":
+        targets = make_targets(hulls[:1], masks[:1], RigBatch.stack([rig]), [0])
+    else:
+        targets = make_targets(hulls[:1])
+    config = FitConfig(objective=objective).resolved("mesh")
+    posture = (poses[:1] + 0.02).float()
+    loss, D = Objective(dummy, targets, config).final(posture)
+    assert torch.allclose(loss, Objective(dummy, targets, config)(posture, exact=True))
+    assert torch.allclose(D, Objective(dummy, targets, config).paper_D(posture))

@@ -230,6 +230,31 @@ def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
     assert a.equals(b)
 
 
+def _malloc_trim():
+    import os
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_local_cluster_workers_keep_glibc_adaptive_trimming():
+    distributed = pytest.importorskip("dask.distributed")
+    from torchcap.sweep import local_cluster
+
+    import os
+
+    before = os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    os.environ["MALLOC_TRIM_THRESHOLD_"] = "65536"  # as an earlier cluster's nannies leave it in this process
+    try:
+        with local_cluster(1) as cluster, distributed.Client(cluster) as client:
+            assert set(client.run(_malloc_trim).values()) == {None}
+        assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536"  # this process's own setting is kept
+    finally:
+        if before is None:
+            del os.environ["MALLOC_TRIM_THRESHOLD_"]
+        else:
+            os.environ["MALLOC_TRIM_THRESHOLD_"] = before
+
+
 def test_report_has_tables_curves_and_overlays(small):
     _, out, table = small
     path = write_report(out)

@@ -3,7 +3,8 @@
 Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
 
 * ``"paper"`` (section 3.4): each centre is assigned to the segment whose
-  *surface* is closest, reassigned at every step, and
+  *surface* is closest, reassigned at every step (the mesh dummy: every
+  ``MESH_SEARCH_EVERY`` steps, see :meth:`Objective._mesh_closest`), and
   ``D = sum_j w_j sum_{C_i in S_j} d_j(C_i)^2``.
 * ``"axis"``: the simpler variant the paper compared against: distances to the
   segment *axes* (the segments' radii subtracted, so a perfect fit still scores
@@ -84,9 +85,32 @@ MESH_FIRST_ELBOWS, MESH_FIRST_ELBOW_FLEX = (18, 20), -1.2
 EPS_DEFAULTS = {"simple": {"paper": 1e-8, "axis": 1e-8, "improved": 1e-8},
                 "mesh": {"paper": 1e-3, "axis": 1e-3, "improved": 1e-4}}
 
-#: The mesh dummy's centres search their nearest triangle exactly every this many objective calls (and
-#: whenever their segment changes); see :meth:`Objective._mesh_closest`.
+#: The mesh dummy's centres are reassigned to segments and search their nearest triangle exactly every this
+#: many objective calls (:meth:`Objective._mesh_closest`). From the walk's first 12 frames (P1+top, the 45 / 35 /
+#: 25 mm rows in one batch; ms per (row, frame), iterations per frame, vertex error in mm): every 4 calls, paper
+#: objective 187 ms, 45 iterations, 13.6 / 14.3 / 13.2 mm, improved 380 ms, 8.6 / 9.0 / 9.1 mm; every 8: 160 ms,
+#: 57 iterations, 13.7 / 14.0 / 13.4 mm, improved 326 ms, 8.8 / 9.0 / 9.8 mm; every 16: 162 ms, 71 iterations,
+#: 13.1 / 13.1 / 12.9 mm, improved 305 ms, 9.7 / 11.2 / 9.8 mm (two threads, every centre searched).
 MESH_SEARCH_EVERY = 8
+
+#: ... except during a stage's first ``calls`` calls, where Adam's steps are largest: every ``every`` calls. On
+#: the circular walk's first 30 frames (paper objective, 45 / 35 / 25 mm; ms per (row, frame) on one thread):
+#: every 8 calls 20.0 / 19.4 / 19.4 mm (249 ms), every 4 calls 18.3 / 18.0 / 18.0 mm (298 ms), every 4 during the
+#: first 24 calls and then every 8: 18.3 / 18.0 / 18.0 mm (260 ms); assigning at every call and searching every
+#: 8 (the previous scheme) gave 18.8 / 18.4 / 18.4 mm (613 ms).
+MESH_SEARCH_EARLY = {"calls": 24, "every": 4}
+
+#: ... and every this many in the coarse stage of the first frame, whose steps are larger: on the run at 25 mm
+#: (improved objective) the first frame ended 41 mm off when searching every 8 calls, 10.2 mm every 4 and
+#: 10.8 mm every 2 (1.0, 1.2 and 1.7 times the time).
+MESH_FIRST_SEARCH_EVERY = 4
+
+#: At a search, a mesh centre keeps its triangle if it stayed in its segment and moved less than this (m) in
+#: the segment's frame since the triangle was found (so the triangle's distance exceeds the patch's by at most
+#: twice this). On the walk's first 12 frames (every search) 71 % of the centres were searched, for 7 % less
+#: time and the same vertex errors (13.6 / 14.1 / 13.4 mm at 45 / 35 / 25 mm against 13.7 / 14.0 / 13.4).
+MESH_RESEARCH_MOVE = 0.002
+
 
 #: Segment weights w_j of the simple dummy, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and
 #: 35 mm); the mesh dummy's are uniform too (one per each of its 15 segments).
@@ -264,7 +288,9 @@ class Objective:
         self.n_rows = targets.valid.shape[0]
         self.count = targets.counts.clamp_min(1).to(dt)
         self.mesh = isinstance(body, MeshDummy)
-        self._face, self._face_seg, self._calls = None, None, 0  # the mesh dummy's triangle of each centre
+        # the mesh dummy's per-centre state (_mesh_closest): triangle, segment, where it was found, flat (row, segment)
+        self._face, self._face_seg, self._anchor, self._flat, self._calls = None, None, None, None, 0
+        self.search_every = MESH_SEARCH_EVERY
         n_seg = len(body.names) if self.mesh else N_SEGMENTS
         weights = (1.0,) * n_seg if config.weights is None else config.weights
         if len(weights) != n_seg:
@@ -289,6 +315,9 @@ class Objective:
         if self._face is not None:
             keep = torch.isin(self.rows, rows)
             out._face, out._face_seg, out._calls = self._face[keep], self._face_seg[keep], self._calls
+            out._anchor = self._anchor[keep]
+            out._flat = out.rows * len(self.body.names) + out._face_seg
+        out.search_every = self.search_every
         return out
 
     def paper_D(self, poses: torch.Tensor) -> torch.Tensor:
@@ -322,29 +351,42 @@ class Objective:
         return d * d, j, None
 
     def _mesh_closest(self, sk, exact: bool = False):
-        """:meth:`_closest` for the mesh dummy: every call assigns each centre to a segment by the patch
-        lattices and takes its exact squared distance to one triangle of that segment's patch (moved rigidly
-        with the segment, :meth:`MeshDummy.posed_patches`); the third value is the outside flag ``(P,)``.
+        """:meth:`_closest` for the mesh dummy: each centre's exact squared distance to one triangle of its
+        segment's patch (moved rigidly with the segment, :meth:`MeshDummy.posed_patches`); the third value
+        is the outside flag ``(P,)``.
 
-        The triangle is the patch's nearest (searched exactly, :func:`nearest_patch_face`) on the first call,
-        every ``MESH_SEARCH_EVERY`` calls, with ``exact``, and for every centre whose segment changed;
-        in between a centre keeps its triangle (an upper bound of its distance, exact again at the
-        next search; Adam's steps are small, so it rarely changes).
+        On the first call, every ``search_every`` calls (``MESH_SEARCH_EVERY``; more often early on,
+        ``MESH_SEARCH_EARLY``) and with ``exact`` (a *search*) each centre is assigned to the segment whose
+        patch is nearest by the lattices (the paper's ``S_j``), and the patch's nearest triangle is searched
+        exactly (:func:`nearest_patch_face`): for every centre on the first call and with ``exact``, otherwise
+        for the centres whose segment changed or that moved more than ``MESH_RESEARCH_MOVE`` in their
+        segment's frame since their triangle was found. In between, a centre keeps its segment and triangle:
+        its distance is an upper bound of the exact one (Adam's steps are small, so they rarely change); the
+        final evaluation of a fit is exact.
         """
-        fields, triangles = self.body.fields, self.body.patch_triangles
-        with torch.no_grad():
-            local = to_local_rows(self.points, self.rows, _detached(sk))  # (P, J, 3)
-            j = field_sq_distance_all(fields, local).argmin(-1)
-            search = exact or self._face is None or self._calls % MESH_SEARCH_EVERY == 0
-            need = slice(None) if search else (j != self._face_seg).nonzero()[:, 0]
-            if search or len(need):
+        fields, table = self.body.fields, self.body.patch_table
+        early = self._calls < MESH_SEARCH_EARLY["calls"] and self._calls % MESH_SEARCH_EARLY["every"] == 0
+        if exact or self._face is None or early or self._calls % self.search_every == 0:
+            with torch.no_grad():
+                local = to_local_rows(self.points, self.rows, _detached(sk))  # (P, J, 3)
+                j = field_sq_distance_all(fields, local).argmin(-1)
                 local_j = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
-                found = nearest_patch_face(fields, local_j[need], j[need], triangles)
-                self._face = found if search else self._face.index_copy(0, need, found)
+                if exact or self._face is None:
+                    self._face, self._anchor = nearest_patch_face(fields, local_j, j, table), local_j
+                else:
+                    moved = (local_j - self._anchor).square().sum(-1) > MESH_RESEARCH_MOVE ** 2
+                    need = ((j != self._face_seg) | moved).nonzero()[:, 0]
+                    found = nearest_patch_face(fields, local_j[need], j[need], table)
+                    self._face = self._face.index_copy(0, need, found)
+                    self._anchor = self._anchor.index_copy(0, need, local_j[need])
                 self._face_seg = j
-            self._calls += 1
-        d2, outside = face_sq_distance(to_local_rows(self.points, self.rows, sk, j), triangles, self._face)
-        return d2, j, outside
+                self._flat = self.rows * sk.joints.shape[1] + j  # (P,) each centre's (row, segment)
+        self._calls += 1
+        rot = sk.rotations.reshape(-1, 3, 3).index_select(0, self._flat)  # (P, 3, 3)
+        joint = sk.joints.reshape(-1, 3).index_select(0, self._flat)
+        local = ((self.points - joint)[:, None, :] @ rot)[:, 0]  # R^T (p - joint)
+        d2, outside = face_sq_distance(local, table, self._face)
+        return d2, self._face_seg, outside
 
     def _huber(self, d2, s):
         """The improved objective's hull term per centre: squared distance, linear beyond ``huber_m`` outside."""
@@ -357,10 +399,20 @@ class Objective:
 
     def __call__(self, poses: torch.Tensor, exact: bool = False) -> torch.Tensor:
         """The per-row objective ``(B,)``; ``exact`` makes the mesh dummy search every centre's triangle."""
-        objective = self.config.objective
         sk = self.body(poses)
-        d2, j, s = self._closest(sk, surfaces=objective != "axis", exact=exact)
-        if objective in ("paper", "axis"):
+        return self._loss(sk, *self._closest(sk, surfaces=self.config.objective != "axis", exact=exact))
+
+    def final(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The exact objective ``(B,)`` and the paper's D ``(B,)`` of final postures, from one search of the
+        closest surfaces where the objective measures surfaces."""
+        if self.config.objective == "axis":
+            return self(poses, exact=True), self.paper_D(poses)
+        sk = self.body(poses)
+        d2, j, s = self._closest(sk, surfaces=True, exact=True)
+        return self._loss(sk, d2, j, s), self._row_sum(self.weights[j] * d2)
+
+    def _loss(self, sk, d2, j, s) -> torch.Tensor:
+        if self.config.objective in ("paper", "axis"):
             return self._row_sum(self.weights[j] * d2) / self.count
         hull_term = self._row_sum(self.weights[j] * self._huber(d2, s)) / self.count
         return hull_term + self.config.containment_weight * self._containment(sk)
@@ -484,16 +536,16 @@ def _fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: Fit
     if first:
         # the coarse stage uses the hull term alone: from the standing posture the
         # silhouette-containment term would pin limbs inside the nearest silhouette
-        coarse = objective if config.objective != "improved" else Objective(body, targets, replace(config, objective="paper"))
+        coarse = Objective(body, targets, config if config.objective != "improved" else replace(config, objective="paper"))
+        coarse.search_every = MESH_FIRST_SEARCH_EVERY
         stages.append((coarse, config.lr_first, config.max_iterations_first))
     stages.append((objective, config.lr, config.max_iterations))
     for stage_objective, lr, cap in stages:
         poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config)
         iterations += steps
     with torch.no_grad():
-        final_loss = objective(poses, exact=True)
-        D = objective.paper_D(poses).to(torch.float64)
-    return FitResult(poses.to(torch.float64), D, iterations, final_loss.to(torch.float64))
+        final_loss, D = objective.final(poses)
+    return FitResult(poses.to(torch.float64), D.to(torch.float64), iterations, final_loss.to(torch.float64))
 
 
 def _adam(body, objective, start, active, lr, cap, config):

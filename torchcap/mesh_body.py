@@ -319,6 +319,13 @@ class MeshDummy:
 
         return patch_triangles(self.rest_vertices, self.faces, self.fields.face_segments, self.rest_joints)
 
+    @cached_property
+    def patch_table(self) -> torch.Tensor:
+        """``(F, 15)`` :func:`torchcap.mesh_distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
+        from torchcap.mesh_distances import face_table
+
+        return face_table(self.patch_triangles)
+
     def posed_patches(self, poses: torch.Tensor) -> torch.Tensor:
         """``(B, F, 3, 3)`` every face moved rigidly with its patch's segment: the surface the fit measures
         distances to (the skinned surface except at seam triangles, whose vertices follow two segments)."""

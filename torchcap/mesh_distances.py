@@ -98,6 +98,13 @@ class PatchFields:
                 "offset": self.offset, "sq": self.sq, "cand_start": self.cand_start, "cand": self.cand,
                 "face_segments": self.face_segments}
 
+    def values(self, dtype: torch.dtype) -> torch.Tensor:
+        """``(N,)`` :attr:`sq` in ``dtype`` (cached per dtype)."""
+        cache = self.__dict__.setdefault("_values", {})
+        if dtype not in cache:
+            cache[dtype] = self.sq.to(dtype)
+        return cache[dtype]
+
     def volumes(self, dtype: torch.dtype) -> torch.Tensor:
         """``(J, 1, X, Y, Z)`` every segment's node values, padded to the largest lattice (cached per dtype)."""
         cache = self.__dict__.setdefault("_volumes", {})
@@ -204,7 +211,7 @@ def field_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tenso
     first, frac, strides, _, outside = _cell(fields, local, seg)
     idx = first[..., None] + (_CORNERS * strides[..., None, :]).sum(-1)  # (*, 8)
     w = torch.where(_CORNERS.bool(), frac[..., None, :], 1 - frac[..., None, :]).prod(-1)  # (*, 8)
-    sq = (fields.sq.to(local.dtype)[idx] * w).sum(-1)
+    sq = (fields.values(local.dtype)[idx] * w).sum(-1)
     return torch.where(outside > 0, (sq.clamp_min(0).sqrt() + outside) ** 2, sq)
 
 
@@ -231,14 +238,87 @@ def patch_triangles(rest_vertices: torch.Tensor, faces: torch.Tensor, face_seg: 
     return rest_vertices[faces] - rest_joints[face_seg][:, None]
 
 
+def face_table(triangles: torch.Tensor) -> torch.Tensor:
+    """``(F, 15)`` what :func:`closest_on_faces` needs of each triangle ``(F, 3, 3)``, packed so one gather fetches
+    it: the corner ``a``, the edges ``ab`` and ``ac``, the normal ``ab x ac`` (3 columns each), then
+    ``ab.ab``, ``ac.ac`` and ``ab.ac``.
+
+    A degenerate triangle (no area) is the segment of its longest edge, stored as ``a`` = its start and
+    ``ab = ac`` = the edge, for which the Voronoi regions of :func:`_region_params` give the closest point of
+    that segment (its normal is zero).
+    """
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    ab, ac = b - a, c - a
+    n = torch.cross(ab, ac, dim=-1)
+    flat = (n * n).sum(-1) <= 1e-30
+    if bool(flat.any()):
+        starts, edges = torch.stack([a, b, a], 1), torch.stack([ab, c - b, ac], 1)  # (F, 3, 3)
+        longest = (edges * edges).sum(-1).argmax(1)[:, None, None].expand(-1, 1, 3)
+        start, edge = starts.gather(1, longest)[:, 0], edges.gather(1, longest)[:, 0]
+        a = torch.where(flat[:, None], start, a)
+        ab = torch.where(flat[:, None], edge, ab)
+        ac = torch.where(flat[:, None], edge, ac)
+        n = torch.where(flat[:, None], torch.zeros_like(n), n)
+    dots = torch.stack([(ab * ab).sum(-1), (ac * ac).sum(-1), (ab * ac).sum(-1)], -1)
+    return torch.cat([a, ab, ac, n, dots], -1)
+
+
+def _region_params(d1: torch.Tensor, d2: torch.Tensor, rows: torch.Tensor):
+    """The closest point's parameters ``(s, t)`` (``a + s ab + t ac``), each ``(Q,)``, from ``d1 = ab.(p - a)``,
+    ``d2 = ac.(p - a)`` and the :func:`face_table` rows ``(Q, 15)``: the Voronoi region of the triangle's corners,
+    edges or face that holds the point (Ericson, *Real-Time Collision Detection*, 5.1.5)."""
+    bb, cc, bc = rows[:, 12], rows[:, 13], rows[:, 14]
+    d3, d4 = d1 - bb, d2 - bc  # ab.(p - b), ac.(p - b)
+    d5, d6 = d1 - bc, d2 - cc  # ab.(p - c), ac.(p - c)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    one = torch.ones_like(d1)
+    zero = torch.zeros_like(d1)
+
+    def ratio(num, den):
+        return num / torch.where(den != 0, den, one)
+
+    area = va + vb + vc  # = |ab x ac|^2
+    s, t = ratio(vb, area), ratio(vc, area)  # the face
+    # the regions in reverse order of Ericson's tests, so that the first test that holds wins
+    e4, e5 = d4 - d3, d5 - d6
+    e_bc = (va <= 0) & (e4 >= 0) & (e5 >= 0)
+    w = ratio(e4, e4 + e5)
+    s, t = torch.where(e_bc, 1 - w, s), torch.where(e_bc, w, t)
+    e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    s, t = torch.where(e_ac, zero, s), torch.where(e_ac, ratio(d2, d2 - d6), t)
+    at_c = (d6 >= 0) & (d5 <= d6)
+    s, t = torch.where(at_c, zero, s), torch.where(at_c, one, t)
+    e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    s, t = torch.where(e_ab, ratio(d1, d1 - d3), s), torch.where(e_ab, zero, t)
+    at_b = (d3 >= 0) & (d4 <= d3)
+    s, t = torch.where(at_b, one, s), torch.where(at_b, zero, t)
+    at_a = (d1 <= 0) & (d2 <= 0)
+    return torch.where(at_a, zero, s), torch.where(at_a, zero, t)
+
+
+def closest_on_faces(p: torch.Tensor, rows: torch.Tensor):
+    """:func:`point_triangle` for points ``p`` ``(Q, 3)`` and their triangles' :func:`face_table` rows ``(Q, 15)``:
+    squared distance ``(Q,)`` and closest point ``(Q, 3)`` (no gradient needed or given).
+
+    The closest point is ``a + s ab + t ac`` in the Voronoi region that holds the point (:func:`_region_params`);
+    with the edges' dot products in the table, a point costs two dot products and scalar arithmetic
+    (degenerate triangles: see :func:`face_table`).
+    """
+    a, ab, ac = rows[:, 0:3], rows[:, 3:6], rows[:, 6:9]
+    ap = p - a
+    s, t = _region_params((ab * ap).sum(-1), (ac * ap).sum(-1), rows)
+    q = a + s[:, None] * ab + t[:, None] * ac
+    return ((p - q) ** 2).sum(-1), q
+
+
 def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor,
-                       triangles: torch.Tensor) -> torch.Tensor:
+                       table: torch.Tensor) -> torch.Tensor:
     """The face ``(P,)`` of each point's segment patch nearest to it (exact; no gradient).
 
     Args:
         local: ``(P, 3)`` the points in their segment's rest frame.
         seg: ``(P,)`` each point's segment.
-        triangles: ``(F, 3, 3)`` :func:`patch_triangles`.
+        table: ``(F, 15)`` :func:`face_table` of :func:`patch_triangles`.
     """
     with torch.no_grad():
         _, _, _, node, _ = _cell(fields, local, seg)
@@ -247,33 +327,31 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
         point = torch.repeat_interleave(torch.arange(local.shape[0]), count)  # (Q,) pair -> point
         first = torch.cumsum(count, 0) - count
         face = fields.cand[start[point] + torch.arange(point.shape[0]) - first[point]].long()  # (Q,)
-        tri = triangles.to(local.dtype)[face]  # (Q, 3, 3)
-        d, _ = point_triangle(local[point], tri[:, 0], tri[:, 1], tri[:, 2])
+        d, _ = closest_on_faces(local[point], table.to(local.dtype)[face])
         best = torch.full((local.shape[0],), float("inf"), dtype=d.dtype).scatter_reduce(0, point, d, "amin")
         hit = (d <= best[point]).nonzero()[:, 0]
         pick = torch.full((local.shape[0],), point.shape[0], dtype=torch.long).scatter_reduce(0, point[hit], hit, "amin")
         return face[pick]
 
 
-def face_sq_distance(local: torch.Tensor, triangles: torch.Tensor, face: torch.Tensor):
+def face_sq_distance(local: torch.Tensor, table: torch.Tensor, face: torch.Tensor):
     """Exact squared distance ``(P,)`` of points given in their segment's rest frame ``(P, 3)`` to one patch
-    face each (``face`` ``(P,)`` of :func:`patch_triangles`), differentiable in the points; and whether each
-    point lies on the face's outer side ``(P,)``."""
+    face each (``face`` ``(P,)`` rows of the :func:`face_table` ``table``), differentiable in the points; and
+    whether each point lies on the face's outer side ``(P,)``."""
     with torch.no_grad():
-        t = triangles.to(local.dtype)[face]  # (P, 3, 3)
-        _, q = point_triangle(local, t[:, 0], t[:, 1], t[:, 2])
-        normal = torch.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0], dim=-1)
-        outside = ((local - q) * normal).sum(-1) > 0
+        rows = table.to(local.dtype)[face]  # (P, 15)
+        _, q = closest_on_faces(local.detach(), rows)
+        outside = ((local.detach() - q) * rows[:, 9:12]).sum(-1) > 0
     # the closest point's own motion does not change the distance to first order: d(|p - q|^2)/dp = 2 (p - q)
     return ((local - q) ** 2).sum(-1), outside
 
 
-def patch_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, triangles: torch.Tensor):
+def patch_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, table: torch.Tensor):
     """Exact squared distance ``(P,)`` of points (in their segment's rest frame, ``(P, 3)``) to their segment's
-    patch, differentiable (:func:`nearest_patch_face` then :func:`face_sq_distance`); also the face and the
-    outside flag ``(P,)``."""
-    face = nearest_patch_face(fields, local.detach(), seg, triangles)
-    sq, outside = face_sq_distance(local, triangles, face)
+    patch, differentiable (:func:`nearest_patch_face` then :func:`face_sq_distance`, ``table`` the
+    :func:`face_table` of the patch triangles); also the face and the outside flag ``(P,)``."""
+    face = nearest_patch_face(fields, local.detach(), seg, table)
+    sq, outside = face_sq_distance(local, table, face)
     return sq, face, outside
 
 

@@ -36,6 +36,13 @@ def _plt():
     return plt
 
 
+def _margins(fig, left: float, right: float, bottom: float, top: float, wspace: float = 0.2, hspace: float = 0.2):
+    """Fixed figure margins in inches (``tight_layout`` measures every label and took half of a report's time)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace, hspace=hspace)
+
+
 def _save(plt, fig, path: Path, dpi: int) -> None:
     """Save a figure as a palette PNG (a few times smaller than matplotlib's RGBA; the reports are committed)."""
     import io
@@ -205,7 +212,7 @@ def _curves(plt, group, column, ylabel, title, path, log=False):
     axes[0][0].set_ylabel(ylabel)
     axes[0][-1].legend(fontsize=8, loc="best")
     fig.suptitle(title)
-    fig.tight_layout()
+    _margins(fig, left=0.8, right=0.2, bottom=0.55, top=0.75, wspace=0.08)
     _save(plt, fig, path, dpi=80)
 
 
@@ -237,7 +244,7 @@ def _parts_section(out, plt, motion, objective, group, body_name):
                     color="white" if means[i, j] < means.max() * 0.6 else "black")
     fig.colorbar(im, ax=ax, label="mean segment error (mm)")
     ax.set_title(f"{motion}, objective {objective}: mean error per body part")
-    fig.tight_layout()
+    _margins(fig, left=1.6, right=0.1, bottom=1.0, top=0.4)
     _save(plt, fig, out / name, dpi=80)
     rows = [[_label(*c)] + [f"{v:.1f}" for v in means[i]] for i, c in enumerate(configs)]
     complete = group["frame"].nunique() == motion_length(body_name, motion)
@@ -295,7 +302,7 @@ def _overlay_section(out, plt, motion, objective, group, body_name):
                              fontsize=8)
     fig.suptitle(f"{motion}, objective {objective}: true (blue) and recovered (red) postures, "
                  "seen along y (x-z plane) and along x (y-z plane)", fontsize=9)
-    fig.tight_layout()
+    _margins(fig, left=0.35, right=0.1, bottom=0.4, top=0.8, wspace=0.3, hspace=0.45)
     _save(plt, fig, out / name, dpi=64)
     return [f"![true and recovered postures]({name})", ""]
 

@@ -378,14 +378,24 @@ def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
     return out
 
 
-def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = None,
-             progress=None) -> dict[str, pd.DataFrame]:
-    """Render, carve and fit one task; returns one wide DataFrame per objective (keyed by the objective).
+@dataclass
+class Prepared:
+    """What every objective of a task fits to: the true postures, the rigs, silhouettes and hulls, and the
+    render and carve times (:func:`prepare_task`)."""
 
-    Args:
-        checkpoints: folder for per-frame checkpoints (resumes a task interrupted there).
-        progress: callable ``(frames_done_increment)`` after each fitted frame.
-    """
+    poses: torch.Tensor  # (T, 32) true postures of the fitted frames
+    frame_ids: list[int]
+    rigs: dict  # rig spec -> its per-frame rigs
+    rig_names: list[str]
+    masks: torch.Tensor  # (T, R, C, H, W)
+    volumes: torch.Tensor  # (T,) true volumes
+    hulls: dict  # (rig, voxel) -> per-frame hulls
+    render_ms: dict
+    carve_ms: dict
+
+
+def prepare_task(config: SweepConfig, task: Task) -> Prepared:
+    """Render and carve every frame of one task (shared by its objectives)."""
     from torchcap.bodies import make, motion, true_volume
 
     body = make(config.body)
@@ -395,15 +405,34 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
     rig_names = list(dict.fromkeys(r for r, _ in task.groups))
     rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
     masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
-    volumes = true_volume(body, poses)
     hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
-    outputs = {}
-    for objective in task.objectives:
-        fitted = _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, frame_ids[0],
-                               checkpoints, progress)
-        outputs[objective] = _rows(task, objective, body, poses, frame_ids, rigs, hulls, volumes,
-                                   render_ms, carve_ms, fitted)
-    return outputs
+    return Prepared(poses, frame_ids, rigs, rig_names, masks, true_volume(body, poses), hulls, render_ms, carve_ms)
+
+
+def fit_task(config: SweepConfig, task: Task, prepared: Prepared, objective: str,
+             checkpoints: str | Path | None = None, progress=None) -> pd.DataFrame:
+    """Fit one task's prepared frames with one objective; returns its wide DataFrame."""
+    from torchcap.bodies import make
+
+    body = make(config.body)
+    p = prepared
+    fitted = _capture_task(config, task, objective, body, p.rigs, p.rig_names, p.masks, p.hulls, p.frame_ids[0],
+                           checkpoints, progress)
+    return _rows(task, objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms, p.carve_ms,
+                 fitted)
+
+
+def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = None,
+             progress=None) -> dict[str, pd.DataFrame]:
+    """Render, carve and fit one task; returns one wide DataFrame per objective (keyed by the objective).
+
+    Args:
+        checkpoints: folder for per-frame checkpoints (resumes a task interrupted there).
+        progress: callable ``(frames_done_increment)`` after each fitted frame.
+    """
+    prepared = prepare_task(config, task)
+    return {objective: fit_task(config, task, prepared, objective, checkpoints, progress)
+            for objective in task.objectives}
 
 
 def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
@@ -690,15 +719,47 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
     return _ordered(pd.concat(finished, ignore_index=True), config)
 
 
-def _dask_task(config: SweepConfig, task: Task, checkpoints: str | None, threads: int):
+def _dask_prepare(config: SweepConfig, task: Task, threads: int) -> Prepared:
     torch.set_num_threads(threads)
-    return run_task(config, task, checkpoints)
+    return prepare_task(config, task)
+
+
+def _dask_fit(config: SweepConfig, task: Task, prepared: Prepared, objective: str, checkpoints: str | None,
+              threads: int) -> pd.DataFrame:
+    torch.set_num_threads(threads)
+    return fit_task(config, task, prepared, objective, checkpoints)
+
+
+def _fit_cost(config: SweepConfig, task: Task, objective: str) -> int:
+    """A task's fitting cost for one objective, estimated: frames times rows, twice for the improved objective
+    (it fits each frame from two starts)."""
+    return frame_count(config, task.motion) * len(task.groups) * (2 if objective == "improved" else 1)
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes for sweeps.
+
+    Dask's nannies set ``MALLOC_TRIM_THRESHOLD_=65536`` in their workers, which makes glibc hand PyTorch's large
+    temporaries back to the system at every free: the mesh dummy's fits then ran 3 times slower, most of the
+    time in the kernel. Here it is left unset, so glibc keeps its adaptive thresholds: not set by the nannies,
+    and not inherited from this process (where an earlier cluster's nannies may have set it).
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    inherited = os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    finally:
+        if inherited is not None:
+            os.environ["MALLOC_TRIM_THRESHOLD_"] = inherited
 
 
 def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, as_completed
     except ImportError:
         raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
     cluster = None
@@ -706,20 +767,25 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
         if scheduler is not None:
             client = Client(scheduler, timeout="20s")
         else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+            cluster = local_cluster(workers)
             client = Client(cluster)
     except (OSError, TimeoutError) as err:
         raise TorchcapError(f"cannot reach the Dask scheduler {scheduler}: {err}") from None
-    threads = torch.get_num_threads()
+    # a local cluster shares this machine's cores among its workers; remote workers get this process's count
+    threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
     try:
         checkpoints = str(store.checkpoints.resolve()) if store is not None else None
-        futures = {client.submit(_dask_task, config, task, checkpoints, threads, pure=False): task for task in tasks}
+        # each task is rendered and carved once; its objectives are then fitted as tasks of their own, so that
+        # they spread over the workers, costliest first (in submission and in priority) so that they end together
+        units = sorted(((t, o) for t in tasks for o in t.objectives), key=lambda u: -_fit_cost(config, *u))
+        top = len(units) + len(tasks)
+        prepared = {t: client.submit(_dask_prepare, config, t, threads, pure=False, priority=top) for t in tasks}
+        futures = {client.submit(_dask_fit, config, t, prepared[t], o, checkpoints, threads, pure=False,
+                                 priority=len(units) - i): (t, o) for i, (t, o) in enumerate(units)}
         for future in as_completed(futures):
-            task = futures[future]
-            outputs = future.result()
-            for objective, table in outputs.items():
-                keep(task, objective, table)
-            bar.update(frame_count(config, task.motion) * len(outputs))
+            task, objective = futures[future]
+            keep(task, objective, future.result())
+            bar.update(frame_count(config, task.motion))
     finally:
         client.close()
         if cluster is not None:
