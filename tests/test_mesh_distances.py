@@ -123,6 +123,14 @@ def test_patch_search_equals_brute_force(dummy, seed):
         assert inside.sum() > 20
         assert torch.allclose(sq, ref[inside, j], rtol=1e-9, atol=1e-14), j
         assert (fields.face_segments[face] == j).all()
+        # a hint (any face of the patch, or none) only prunes the candidates: the same distances
+        mine = (fields.face_segments == j).nonzero()[:, 0]
+        hint = mine[torch.randint(0, len(mine), (int(inside.sum()),), generator=torch.Generator().manual_seed(j))]
+        hint[::3] = -1
+        hint[1::3] = face[1::3]  # the true nearest
+        hinted = nearest_patch_face(fields, local[inside, j], seg[inside], dummy.patch_table, hint)
+        sq_h, _ = face_sq_distance(local[inside, j], dummy.patch_table, hinted)
+        assert torch.allclose(sq_h, ref[inside, j], rtol=1e-9, atol=1e-14), j
     assigned = field_sq_distance_all(fields, local).argmin(-1)
     true_min = ref.min(-1).values.sqrt()
     chosen = ref.gather(1, assigned[:, None])[:, 0].sqrt()

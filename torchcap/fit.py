@@ -358,7 +358,8 @@ class Objective:
         On the first call, every ``search_every`` calls (``MESH_SEARCH_EVERY``; more often early on,
         ``MESH_SEARCH_EARLY``) and with ``exact`` (a *search*) each centre is assigned to the segment whose
         patch is nearest by the lattices (the paper's ``S_j``), and the patch's nearest triangle is searched
-        exactly (:func:`nearest_patch_face`): for every centre on the first call and with ``exact``, otherwise
+        exactly (:func:`nearest_patch_face`, its candidates pruned by the distance to the centre's previous
+        triangle where its segment is the same): for every centre on the first call and with ``exact``, otherwise
         for the centres whose segment changed or that moved more than ``MESH_RESEARCH_MOVE`` in their
         segment's frame since their triangle was found. In between, a centre keeps its segment and triangle:
         its distance is an upper bound of the exact one (Adam's steps are small, so they rarely change); the
@@ -371,12 +372,13 @@ class Objective:
                 local = to_local_rows(self.points, self.rows, _detached(sk))  # (P, J, 3)
                 j = field_sq_distance_all(fields, local).argmin(-1)
                 local_j = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
-                if exact or self._face is None:
+                if self._face is None:
                     self._face, self._anchor = nearest_patch_face(fields, local_j, j, table), local_j
-                else:
+                else:  # a centre's previous triangle, if still of its segment, bounds its search
+                    hint = torch.where(j == self._face_seg, self._face, -1)
                     moved = (local_j - self._anchor).square().sum(-1) > MESH_RESEARCH_MOVE ** 2
-                    need = ((j != self._face_seg) | moved).nonzero()[:, 0]
-                    found = nearest_patch_face(fields, local_j[need], j[need], table)
+                    need = torch.arange(len(j)) if exact else ((hint < 0) | moved).nonzero()[:, 0]
+                    found = nearest_patch_face(fields, local_j[need], j[need], table, hint[need])
                     self._face = self._face.index_copy(0, need, found)
                     self._anchor = self._anchor.index_copy(0, need, local_j[need])
                 self._face_seg = j

@@ -80,6 +80,8 @@ class PatchFields:
             every patch triangle whose distance from the node is within ``h sqrt(3)`` of the nearest's, so
             that for any point of the node's cube (side ``h``) the patch's nearest triangle is among them.
         cand: ``(K,)`` int16 face indices.
+        cand_dist: ``(K,)`` float16, a lower bound (rounded down) of each candidate's distance (m) from its node,
+            which lets a search skip the candidates that cannot be nearest (:func:`nearest_patch_face`).
         face_segments: ``(F,)`` long, the segment whose patch each face belongs to.
     """
 
@@ -90,13 +92,14 @@ class PatchFields:
     sq: torch.Tensor
     cand_start: torch.Tensor
     cand: torch.Tensor
+    cand_dist: torch.Tensor
     face_segments: torch.Tensor
 
     def tensors(self) -> dict:
         """The fields as a flat dict of tensors (for the cache)."""
         return {"origin": self.origin, "shape": self.shape, "spacing": torch.tensor(self.spacing, dtype=DTYPE),
                 "offset": self.offset, "sq": self.sq, "cand_start": self.cand_start, "cand": self.cand,
-                "face_segments": self.face_segments}
+                "cand_dist": self.cand_dist, "face_segments": self.face_segments}
 
     def values(self, dtype: torch.dtype) -> torch.Tensor:
         """``(N,)`` :attr:`sq` in ``dtype`` (cached per dtype)."""
@@ -120,7 +123,7 @@ class PatchFields:
     @classmethod
     def from_tensors(cls, t: dict) -> "PatchFields":
         return cls(t["origin"], t["shape"], float(t["spacing"]), t["offset"], t["sq"], t["cand_start"], t["cand"],
-                   t["face_segments"])
+                   t["cand_dist"], t["face_segments"])
 
 
 def face_segments(faces: torch.Tensor, vertex_segments: torch.Tensor) -> torch.Tensor:
@@ -134,7 +137,7 @@ def build_fields(rest_vertices: torch.Tensor, faces: torch.Tensor, vertex_segmen
     """Build the lattices of every segment's patch in its rest frame (local = rest position - rest joint)."""
     fseg = face_segments(faces, vertex_segments)
     n_seg = rest_joints.shape[0]
-    origins, shapes, offsets, sqs, counts, cands = [], [], [], [], [], []
+    origins, shapes, offsets, sqs, counts, cands, dists = [], [], [], [], [], [], []
     total = 0
     band = spacing * 3 ** 0.5
     for j in range(n_seg):
@@ -145,22 +148,27 @@ def build_fields(rest_vertices: torch.Tensor, faces: torch.Tensor, vertex_segmen
         shape = torch.ceil((hi - lo) / spacing).long() + 1
         axes = [lo[k] + spacing * torch.arange(int(shape[k]), dtype=DTYPE) for k in range(3)]
         nodes = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        sq, count, near = _near_triangles(nodes, tri, band, chunk)
+        sq, count, near, dist = _near_triangles(nodes, tri, band, chunk)
         origins.append(lo)
         shapes.append(shape)
         offsets.append(total)
         sqs.append(sq)
         counts.append(count)
         cands.append(ids[near])
+        dists.append(dist)
         total += nodes.shape[0]
     start = torch.cat([torch.zeros(1, dtype=torch.long), torch.cat(counts).cumsum(0)])
+    # float16 rounds to nearest within 2^-11 relative, so scaling by 1 - 2^-10 first rounds every value down
+    # (below float16's normal range its absolute error, 3e-8 m, is covered by the search's slack)
+    lower = (torch.cat(dists) * (1 - 2.0 ** -10)).to(torch.float16)
     return PatchFields(torch.stack(origins), torch.stack(shapes), spacing, torch.tensor(offsets), torch.cat(sqs),
-                       start, torch.cat(cands).to(torch.int16), fseg)
+                       start, torch.cat(cands).to(torch.int16), lower, fseg)
 
 
 def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: int):
     """Exact squared distance ``(N,)`` of nodes to the nearest of triangles ``(T, 3, 3)``, and the triangles
-    within ``band`` of the nearest distance: counts ``(N,)`` and indices ``(sum counts,)`` node by node.
+    within ``band`` of the nearest distance: counts ``(N,)``, indices ``(sum counts,)`` node by node and their
+    distances from the node ``(sum counts,)``.
 
     Only triangles whose bounding sphere reaches within ``band`` of the nearest vertex's distance are tested.
     """
@@ -168,7 +176,7 @@ def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: 
     radius = (tri - centre[:, None]).norm(dim=-1).amax(1)  # (T,)
     verts = tri.reshape(-1, 3)
     sq_out = torch.empty(nodes.shape[0], dtype=DTYPE)
-    counts, near = [], []
+    counts, near, dist = [], [], []
     for s in range(0, nodes.shape[0], chunk):
         x = nodes[s:s + chunk]
         upper = torch.cdist(x, verts).amin(1)  # a vertex is a point of the patch
@@ -180,7 +188,8 @@ def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: 
         sq_out[s:s + chunk] = best
         counts.append(torch.bincount(pi[keep], minlength=x.shape[0]))
         near.append(ti[keep])
-    return sq_out, torch.cat(counts), torch.cat(near)
+        dist.append(d[keep].sqrt())
+    return sq_out, torch.cat(counts), torch.cat(near), torch.cat(dist)
 
 
 def _cell(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
@@ -311,27 +320,53 @@ def closest_on_faces(p: torch.Tensor, rows: torch.Tensor):
     return ((p - q) ** 2).sum(-1), q
 
 
-def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor,
-                       table: torch.Tensor) -> torch.Tensor:
+def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, table: torch.Tensor,
+                       hint: torch.Tensor | None = None) -> torch.Tensor:
     """The face ``(P,)`` of each point's segment patch nearest to it (exact; no gradient).
+
+    Only the candidates of the point's nearest node ``n`` that can be nearest are tested: a face ``f`` at
+    distance ``d(n, f)`` from the node is at least ``d(n, f) - |p - n|`` from the point, so it is skipped when
+    that exceeds an upper bound ``u`` of the point's distance to the patch, ``d(n, f) > u + |p - n|``. The bound
+    is ``d(n) + |p - n|`` (``d(n)`` the node's distance), or the point's distance to a ``hint`` face of the
+    same patch when that is smaller (its previous nearest face: then about a third of the candidates are tested).
 
     Args:
         local: ``(P, 3)`` the points in their segment's rest frame.
         seg: ``(P,)`` each point's segment.
         table: ``(F, 15)`` :func:`face_table` of :func:`patch_triangles`.
+        hint: optional ``(P,)`` a face of each point's patch (any face of the segment ``seg``), or -1 for none.
     """
     with torch.no_grad():
         _, _, _, node, _ = _cell(fields, local, seg)
+        rows = table.to(local.dtype)
+        reach = (local - _node_position(fields, node, seg).to(local.dtype)).norm(dim=-1)  # |p - n|
+        bound = fields.values(local.dtype)[node].clamp_min(0).sqrt() + reach
+        if hint is not None and len(hint):
+            known = hint >= 0
+            d_hint, _ = closest_on_faces(local, rows[hint.clamp_min(0)])
+            bound = torch.where(known, torch.minimum(bound, d_hint.sqrt()), bound)
         start, stop = fields.cand_start[node], fields.cand_start[node + 1]
         count = stop - start
         point = torch.repeat_interleave(torch.arange(local.shape[0]), count)  # (Q,) pair -> point
         first = torch.cumsum(count, 0) - count
-        face = fields.cand[start[point] + torch.arange(point.shape[0]) - first[point]].long()  # (Q,)
-        d, _ = closest_on_faces(local[point], table.to(local.dtype)[face])
+        slot = start[point] + torch.arange(point.shape[0]) - first[point]  # (Q,) index into cand
+        limit = bound + reach + 1e-6  # the slack covers rounding (and float16's below 6e-5 m)
+        keep = (fields.cand_dist[slot].to(local.dtype) <= limit[point]).nonzero()[:, 0]
+        point, face = point[keep], fields.cand[slot[keep]].long()
+        d, _ = closest_on_faces(local[point], rows[face])
         best = torch.full((local.shape[0],), float("inf"), dtype=d.dtype).scatter_reduce(0, point, d, "amin")
         hit = (d <= best[point]).nonzero()[:, 0]
         pick = torch.full((local.shape[0],), point.shape[0], dtype=torch.long).scatter_reduce(0, point[hit], hit, "amin")
         return face[pick]
+
+
+def _node_position(fields: PatchFields, node: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
+    """``(P, 3)`` local position of flat node indices ``node`` of segments ``seg``."""
+    shape = fields.shape[seg]
+    rest = node - fields.offset[seg]
+    yz = shape[:, 1] * shape[:, 2]
+    ijk = torch.stack([rest // yz, (rest % yz) // shape[:, 2], rest % shape[:, 2]], -1)
+    return fields.origin[seg] + fields.spacing * ijk.to(fields.origin.dtype)
 
 
 def face_sq_distance(local: torch.Tensor, table: torch.Tensor, face: torch.Tensor):

@@ -759,7 +759,7 @@ def local_cluster(workers: int):
 def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client, as_completed, wait
     except ImportError:
         raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
     cluster = None
@@ -775,17 +775,31 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
     try:
         checkpoints = str(store.checkpoints.resolve()) if store is not None else None
-        # each task is rendered and carved once; its objectives are then fitted as tasks of their own, so that
-        # they spread over the workers, costliest first (in submission and in priority) so that they end together
+        # Each task is rendered and carved once (all first); its objectives are then fitted as tasks of their own,
+        # handed out here costliest first, one per worker thread as each frees up (longest-first list scheduling;
+        # left to itself the scheduler keeps a task's fits on the worker that holds its silhouettes).
         units = sorted(((t, o) for t in tasks for o in t.objectives), key=lambda u: -_fit_cost(config, *u))
-        top = len(units) + len(tasks)
-        prepared = {t: client.submit(_dask_prepare, config, t, threads, pure=False, priority=top) for t in tasks}
-        futures = {client.submit(_dask_fit, config, t, prepared[t], o, checkpoints, threads, pure=False,
-                                 priority=len(units) - i): (t, o) for i, (t, o) in enumerate(units)}
-        for future in as_completed(futures):
-            task, objective = futures[future]
+        prepared = {t: client.submit(_dask_prepare, config, t, threads, pure=False) for t in tasks}
+        wait(list(prepared.values()))  # the renders spread over the workers; a fit then never waits for one
+        client.wait_for_workers(1)
+        slots = [a for a, w in client.scheduler_info()["workers"].items() for _ in range(max(1, w.get("nthreads", 1)))]
+        running, finished = {}, as_completed()
+
+        def start(address):
+            task, objective = units.pop(0)
+            future = client.submit(_dask_fit, config, task, prepared[task], objective, checkpoints, threads,
+                                   pure=False, workers=[address], allow_other_workers=True)
+            running[future] = (task, objective, address)
+            finished.add(future)
+
+        for address in slots[:len(units)]:
+            start(address)
+        for future in finished:
+            task, objective, address = running.pop(future)
             keep(task, objective, future.result())
             bar.update(frame_count(config, task.motion))
+            if units:
+                start(address)
     finally:
         client.close()
         if cluster is not None:
