@@ -98,14 +98,19 @@ def test_bounding_box_pass_equals_tile_pass(dummy, max_tests):
         assert boxes.any() and torch.equal(boxes, tiles)
 
 
+def _first_frame_targets(carved, objective):
+    """The walk's first frame as fit targets (with its silhouettes for the improved objective)."""
+    poses, rig, masks, hulls = carved
+    if objective == "improved":
+        return make_targets(hulls[:1], masks[:1], RigBatch.stack([rig]), [0])
+    return make_targets(hulls[:1])
+
+
 @pytest.mark.parametrize("objective", ["paper", "improved"])
 def test_fit_recovers_the_first_walk_frame(dummy, carved, objective):
     """From the standing posture at the hull's centroid, the first frame's vertex error ends within 2.5 cm."""
-    poses, rig, masks, hulls = carved
-    if objective == "improved":
-        targets = make_targets(hulls[:1], masks[:1], RigBatch.stack([rig]), [0])
-    else:
-        targets = make_targets(hulls[:1])
+    poses = carved[0]
+    targets = _first_frame_targets(carved, objective)
     start = initial_posture(dummy, targets, float(poses[0, 3]))
     result = fit(dummy, start, targets, FitConfig(objective=objective), first=True)
     error = float(vertex_error(dummy, poses[:1], result.poses)[0])
@@ -246,11 +251,8 @@ def test_between_searches_the_objective_is_an_upper_bound(dummy):
 @pytest.mark.parametrize("objective", ["paper", "improved"])
 def test_final_evaluation_is_one_exact_search(dummy, carved, objective):
     """:meth:`Objective.final` gives the exact objective and the paper's D of a posture from one search."""
-    poses, rig, masks, hulls = carved
-    if objective == "improved":
-        targets = make_targets(hulls[:1], masks[:1], RigBatch.stack([rig]), [0])
-    else:
-        targets = make_targets(hulls[:1])
+    poses = carved[0]
+    targets = _first_frame_targets(carved, objective)
     config = FitConfig(objective=objective).resolved("mesh")
     posture = (poses[:1] + 0.02).float()
     loss, D = Objective(dummy, targets, config).final(posture)

@@ -394,11 +394,11 @@ class Prepared:
     carve_ms: dict
 
 
-def prepare_task(config: SweepConfig, task: Task) -> Prepared:
-    """Render and carve every frame of one task (shared by its objectives)."""
+def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
+    """Render and carve every frame of one task (shared by its objectives); ``body`` None makes the config's."""
     from torchcap.bodies import make, motion, true_volume
 
-    body = make(config.body)
+    body = make(config.body) if body is None else body
     all_poses = motion(task.motion, body)
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
@@ -410,11 +410,11 @@ def prepare_task(config: SweepConfig, task: Task) -> Prepared:
 
 
 def fit_task(config: SweepConfig, task: Task, prepared: Prepared, objective: str,
-             checkpoints: str | Path | None = None, progress=None) -> pd.DataFrame:
+             checkpoints: str | Path | None = None, progress=None, body=None) -> pd.DataFrame:
     """Fit one task's prepared frames with one objective; returns its wide DataFrame."""
     from torchcap.bodies import make
 
-    body = make(config.body)
+    body = make(config.body) if body is None else body
     p = prepared
     fitted = _capture_task(config, task, objective, body, p.rigs, p.rig_names, p.masks, p.hulls, p.frame_ids[0],
                            checkpoints, progress)
@@ -430,8 +430,11 @@ def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = N
         checkpoints: folder for per-frame checkpoints (resumes a task interrupted there).
         progress: callable ``(frames_done_increment)`` after each fitted frame.
     """
-    prepared = prepare_task(config, task)
-    return {objective: fit_task(config, task, prepared, objective, checkpoints, progress)
+    from torchcap.bodies import make
+
+    body = make(config.body)  # one body (the mesh dummy loads its lattices once)
+    prepared = prepare_task(config, task, body)
+    return {objective: fit_task(config, task, prepared, objective, checkpoints, progress, body)
             for objective in task.objectives}
 
 
@@ -781,7 +784,6 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
         units = sorted(((t, o) for t in tasks for o in t.objectives), key=lambda u: -_fit_cost(config, *u))
         prepared = {t: client.submit(_dask_prepare, config, t, threads, pure=False) for t in tasks}
         wait(list(prepared.values()))  # the renders spread over the workers; a fit then never waits for one
-        client.wait_for_workers(1)
         slots = [a for a, w in client.scheduler_info()["workers"].items() for _ in range(max(1, w.get("nthreads", 1)))]
         running, finished = {}, as_completed()
 
