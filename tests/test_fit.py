@@ -199,6 +199,35 @@ def test_capture_command_improved_objective_and_bad_input(tmp_path, capsys):
     assert "empty" in capsys.readouterr().err
 
 
+def test_capture_command_drops_phantoms_unless_asked(tmp_path):
+    """A ball-shaped blob drawn into every mask carves a second component: capture ignores it by default."""
+    import numpy as np
+    from PIL import Image
+
+    from torchcap.cameras import project
+
+    layout = tmp_path / "walk"
+    assert main(["render", "--motion", "walk", "--rig", "P1+top", "--out", str(layout), "--frames", "0:1"]) == 0
+    rig = preset("P1+top")
+    direction = torch.randn(40000, 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    ball = torch.tensor([1.2, 1.2, 1.0], dtype=torch.float64) + 0.15 * direction / direction.norm(dim=-1, keepdim=True)
+    uv, _ = project(ball[None], rig.batch())
+    for c, name in enumerate(rig.names):
+        path = layout / "masks" / name / "000000.png"
+        mask = np.array(Image.open(path).convert("L")) > 127
+        u, v = uv[0, c].round().long().unbind(-1)
+        mask[v.clamp(0, mask.shape[0] - 1).numpy(), u.clamp(0, mask.shape[1] - 1).numpy()] = True
+        Image.fromarray(mask.astype(np.uint8) * 255).save(path)
+    argv = ["capture", "--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks"), "--voxel", "50",
+            "--heading", "0", "--quiet"]
+    assert main(argv + ["--out", str(tmp_path / "one.csv")]) == 0
+    assert main(argv + ["--out", str(tmp_path / "all.csv"), "--all-components"]) == 0
+    truth = motion("walk")[:1]
+    one = posture_error(SimpleDummy(), truth, read_poses(tmp_path / "one.csv")[1])
+    every = posture_error(SimpleDummy(), truth, read_poses(tmp_path / "all.csv")[1])
+    assert float(one) < 40 and float(every) > float(one) + 5
+
+
 def test_config_validation():
     from torchcap.errors import TorchcapError
 
@@ -213,12 +242,36 @@ def test_config_validation():
 
 
 def test_step_defaults_per_objective():
-    from torchcap.fit import STEP_DEFAULTS
+    from torchcap.fit import MESH_PAPER_TRACKING, STEP_DEFAULTS, STOP_DEFAULTS
 
     for objective, (lr, decay) in STEP_DEFAULTS.items():
-        resolved = FitConfig(objective=objective).resolved()
-        assert (resolved.lr, resolved.lr_decay) == (lr, decay)
+        for body in ("simple", "mesh"):
+            resolved = FitConfig(objective=objective).resolved(body)
+            own = MESH_PAPER_TRACKING if (body, objective) == ("mesh", "paper") else {}
+            assert (resolved.lr, resolved.lr_decay) == (own.get("lr", lr), own.get("lr_decay", decay))
+            rel_tol, patience, cap = STOP_DEFAULTS[objective]
+            assert (resolved.rel_tol, resolved.patience, resolved.max_iterations) == (
+                own.get("rel_tol", rel_tol), own.get("patience", patience), own.get("max_iterations", cap))
+            assert resolved.weights == own.get("weights")
     assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003
+    mine = FitConfig(objective="paper", rel_tol=0.01, weights=(2.0,) * 15).resolved("mesh")  # given values win
+    assert (mine.rel_tol, mine.weights, mine.patience) == (0.01, (2.0,) * 15, MESH_PAPER_TRACKING["patience"])
+
+
+def test_targets_keep_the_largest_component_unless_asked():
+    """A phantom not joined to the body is dropped (the paper's tracker never reaches it)."""
+    body, rig = SimpleDummy(), preset("P1+top")
+    a, b = body.standing_pose((-1.0, -1.0)), body.standing_pose((1.0, 1.2))
+    sil = render(body, torch.stack([a, b]), rig)
+    masks = (sil[0] | sil[1])[None]
+    hull = carve(masks, rig.batch(), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    keep = hull.connected()
+    assert 0 < keep.boundary_voxels < hull.boundary_voxels
+    one, every = make_targets([hull]), make_targets([hull], connected=False)
+    assert int(one.counts[0]) == keep.boundary_voxels and int(every.counts[0]) == hull.boundary_voxels
+    assert torch.equal(one.points[0, :keep.boundary_voxels], keep.boundary_centres)
+    improved = make_targets([hull], masks, rig.batch(), [0])
+    assert torch.equal(improved.points, one.points)
 
 
 DETERMINISM = """

@@ -131,6 +131,8 @@ def test_calibration_file_rig_equals_preset(tmp_path):
     (lambda s: s.replace('["paper", "improved"]', '["best"]'), "key 'fit.objective'"),
     (lambda s: s.replace("max_iterations = 40", "max_iterations = 4.5"), "key 'fit.max_iterations'"),
     (lambda s: s.replace("max_iterations = 40", "rel_tol = -1"), "rel_tol"),
+    (lambda s: s.replace("max_iterations = 40", "predict = 1"), "key 'fit.predict'"),
+    (lambda s: 'components = "largest"\n' + s, "key 'components'"),
     (lambda s: s.replace('frames = "0:3"', 'frames = 3'), "key 'frames'"),
     (lambda s: s.replace('title = "small"', 'body = "smpl"'), "key 'body'"),
     (lambda s: 'bounds = [0, 0, 0, 1, 1]\n' + s, "key 'bounds'"),
@@ -144,6 +146,17 @@ def test_bad_config_names_the_key(tmp_path, capsys, edit, message):
         load_config(config)
     assert main(["sweep", str(config), "--out", str(tmp_path / "out")]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_components_and_predict_in_configs(tmp_path):
+    config = load_config(write(tmp_path, SMALL))
+    assert config.components == "connected" and "predict" not in config.fit
+    edited = 'components = "all"\n' + SMALL.replace("max_iterations = 40", "predict = true")
+    config = load_config(write(tmp_path, edited))
+    assert config.components == "all" and config.fit["predict"] is True
+    assert config.fit_config("paper").resolved().predict is True
+    assert parse_config({k: v for k, v in config.to_toml().items() if k != "base"}).components == "all"
+    assert config.settings()["components"] == "all"  # a resumed sweep must have the same
 
 
 def test_other_settings_in_the_same_folder_are_refused(small, tmp_path, capsys):

@@ -221,10 +221,11 @@ def cmd_capture(args: argparse.Namespace) -> int:
             hull = carve(masks, batch, [grid])[0]
             if hull.boundary_voxels == 0:
                 raise TorchcapError(f"frame {frame}: the carved hull is empty; nothing to fit (check masks and --bounds)")
+            connected = not args.all_components
             if args.objective == "improved":
-                yield make_targets([hull], masks, batch, [0])
+                yield make_targets([hull], masks, batch, [0], connected=connected)
             else:
-                yield make_targets([hull])
+                yield make_targets([hull], connected=connected)
 
     with out.open("w") as handle:  # rows are written as frames finish: an error later loses nothing
         handle.write(",".join(["frame"] + parameter_names(args.body)) + "\n")
@@ -250,6 +251,8 @@ def _add_capture(sub) -> None:
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
     p.add_argument("--objective", choices=OBJECTIVES, default="paper")
+    p.add_argument("--all-components", action="store_true",
+                   help="fit every component of each hull (default: its largest, as the paper's tracker)")
     _add_body_argument(p)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_capture)

@@ -16,13 +16,19 @@ Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
   body, the hull term is the paper's with a Huber kernel (25 mm) for
   centres outside the dummy, so far-away excess volume cannot drag it.
 
+The centres are those of each hull's component of largest volume
+(:func:`make_targets`): the paper's tracker grows the boundary from a seed
+(section 3.3), so phantom volumes that do not touch the body never reach it.
+
 Adam minimises the per-row mean of the objective (the optimiser's step does not
 depend on the hull size); the reported ``D`` is the paper's sum. A row stops
 once its objective has not fallen below ``(1 - rel_tol)`` times its best value
 for ``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep
 their best posture while the others go on. Step sizes (and their per-step
-decay) default per objective (``STEP_DEFAULTS``). After every step the posture
-is projected onto the joint limits.
+decay) and the stopping rule default per objective (``STEP_DEFAULTS``,
+``STOP_DEFAULTS``); the mesh dummy's paper objective has its own, with segment
+weights (``MESH_PAPER_TRACKING``). After every step the posture is projected
+onto the joint limits.
 
 Motion capture (section 3.5): frame 0 starts from the standing posture placed
 at the hull's centroid with the subject's initial heading; every later frame
@@ -59,6 +65,24 @@ OBJECTIVES = ("paper", "axis", "improved")
 #: 111 ms per rig-frame); the improved one loses 1.8 mm with it, so it keeps a constant 0.01.
 STEP_DEFAULTS = {"paper": (0.015, 0.98), "axis": (0.015, 0.98), "improved": (0.01, 1.0)}
 
+#: Stopping rule of a tracked frame (``rel_tol``, ``patience``, ``max_iterations``), per objective.
+STOP_DEFAULTS = {"paper": (1e-3, 10, 150), "axis": (1e-3, 10, 150), "improved": (1e-3, 10, 150)}
+
+#: The mesh dummy's paper objective tracks with its own step, stopping rule and segment weights. With the
+#: decaying 0.015 step and the 1e-3 rule the fit stopped short where limbs move fast: on the gymnastics
+#: (35 mm), started from the previous frame, it settled with bent elbows and a lifted, leaning body (vertex
+#: error 38.5 mm), although fitted from the *true* posture it stays within 6-10 mm of it at a lower D.
+#: Experiments on the run and the gymnastics at 35 mm, connected hulls (vertex error run / gymnastics, mm):
+#: the old rule 29.7 / 39.2; a constant step of 0.03: 23.3 / 20.7 (0.05: 24.4 / 22.1); with it, pelvis and
+#: trunk weighted 0.5: 21.7 / 19.3 (0.33: 21.4 / 20.0; the trunk alone 21.6 / 19.0; arms and hands raised
+#: instead, 1.5-2: 23.1 / 20.3); then stopping at 1e-4 over 15 steps, at most 250: 18.5 / 18.4 (1e-4 over 25:
+#: 19.2 / 19.6; 3e-5 over 15: 18.2 / 18.6; 1e-4 over 10: 19.2 / 18.8; 1e-4 over 15 with uniform weights and
+#: at most 150 steps: 20.5 / 20.1; a 0.02 step with 3e-4 over 10: 20.8 / 19.7). A smaller ``eps`` (1e-4) lost
+#: the run (32.2 mm). The weights follow the paper's intent (section 3.4: the small parts raised against the
+#: trunk). The whole Tables 4-7 sweep: paper objective 147 iterations per frame instead of 71.
+MESH_PAPER_TRACKING = {"lr": 0.03, "lr_decay": 1.0, "rel_tol": 1e-4, "patience": 15, "max_iterations": 250,
+                       "weights": (0.5, 0.5) + (1.0,) * 13}
+
 #: Whether tracking also starts each frame from a constant-velocity prediction. The paper starts from the
 #: previous frame only, and its objective does not gain (walk, P1+top, 50 mm: 14.9 either way; gymnastics
 #: 19.8 -> 21.6 mm); the improved objective does (walk 6.2 -> 5.5, gymnastics 13.6 -> 9.2, run 35.7 -> 27.9 mm).
@@ -67,7 +91,8 @@ PREDICT_DEFAULTS = {"paper": False, "axis": False, "improved": True}
 #: (gymnastics, P1+top, 35 mm: vertex error 15.1 mm with it, 27.7 without, where the arms rise 0.29 rad per
 #: frame) and does not lose by it on the walk (45 / 35 / 25 mm: 10.3 / 11.2 / 11.6 with, 11.2 / 11.1 / 10.8
 #: without), at 1.3 times the time. The paper's objective keeps the paper's rule (start from the previous
-#: frame only), which costs it the gymnastics (38.9 mm; 22.6 with the prediction).
+#: frame only); with the old tracking settings that cost it the gymnastics (38.9 mm, 22.6 with the prediction),
+#: with ``MESH_PAPER_TRACKING`` and connected hulls it tracks it (18.4 mm).
 MESH_PREDICT_DEFAULTS = {"paper": False, "axis": False, "improved": True}
 
 #: The mesh dummy's first frame is fitted from the standing posture and from it with both elbows (parameters
@@ -124,22 +149,24 @@ class FitConfig:
     objective: str = "paper"
     """``"paper"``, ``"axis"`` or ``"improved"`` (module docstring)."""
     weights: tuple[float, ...] | None = None
-    """Segment weights ``w_j`` in segment order (one per segment of the body); None: all 1."""
+    """Segment weights ``w_j`` in segment order (one per segment of the body); None: all 1 (the mesh
+    dummy's paper objective: ``MESH_PAPER_TRACKING``)."""
     lr: float | None = None
     """Adam step size while tracking (radians / metres per step, roughly); None: the objective's
-    own (``STEP_DEFAULTS``)."""
+    own (``STEP_DEFAULTS``; the mesh dummy's paper objective ``MESH_PAPER_TRACKING``)."""
     lr_first: float = 0.05
     """Adam step size of the coarse first stage of frame 0, which starts from the standing posture."""
     lr_decay: float | None = None
     """Per-step factor on the step size within a frame's fit (1 keeps it constant); None: the objective's own."""
-    max_iterations: int = 150
-    """Iteration cap per tracked frame."""
+    max_iterations: int | None = None
+    """Iteration cap per tracked frame; None: the objective's own (``STOP_DEFAULTS``, 150; the mesh dummy's
+    paper objective ``MESH_PAPER_TRACKING``, as for ``rel_tol`` and ``patience``)."""
     max_iterations_first: int = 400
     """Iteration cap of the coarse first stage of frame 0."""
-    rel_tol: float = 1e-3
-    """A row stops when its objective has not decreased by this fraction of its best value ..."""
-    patience: int = 10
-    """... for this many consecutive steps."""
+    rel_tol: float | None = None
+    """A row stops when its objective has not decreased by this fraction of its best value (1e-3) ..."""
+    patience: int | None = None
+    """... for this many consecutive steps (10)."""
     containment_weight: float = 10.0
     """Weight of the silhouette-containment term of the improved objective."""
     huber_m: float = 0.025
@@ -158,12 +185,13 @@ class FitConfig:
     def resolved(self, body: str = "simple") -> "FitConfig":
         """This config with the objective's (and ``body``'s, ``"simple"`` or ``"mesh"``) defaults filled in, validated."""
         self.validate()
-        lr, decay = STEP_DEFAULTS[self.objective]
-        eps = EPS_DEFAULTS[body][self.objective] if self.adam_eps is None else self.adam_eps
-        return replace(self, lr=lr if self.lr is None else self.lr, lr_decay=decay if self.lr_decay is None else self.lr_decay,
-                       predict=(MESH_PREDICT_DEFAULTS if body == "mesh" else PREDICT_DEFAULTS)[self.objective]
-                       if self.predict is None else self.predict,
-                       adam_eps=eps)
+        own = dict(zip(("lr", "lr_decay"), STEP_DEFAULTS[self.objective]))
+        own.update(zip(("rel_tol", "patience", "max_iterations"), STOP_DEFAULTS[self.objective]))
+        own["adam_eps"] = EPS_DEFAULTS[body][self.objective]
+        own["predict"] = (MESH_PREDICT_DEFAULTS if body == "mesh" else PREDICT_DEFAULTS)[self.objective]
+        if body == "mesh" and self.objective == "paper":
+            own.update(MESH_PAPER_TRACKING)
+        return replace(self, **{k: v for k, v in own.items() if getattr(self, k) is None})
 
     def validate(self) -> None:
         if self.objective not in OBJECTIVES:
@@ -177,7 +205,7 @@ class FitConfig:
             if value is not None and not value > 0:
                 raise TorchcapError(f"{name} must be positive")
         for name in ("max_iterations", "max_iterations_first", "patience"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise TorchcapError(f"{name} must be at least 1")
 
 
@@ -223,12 +251,17 @@ def silhouette_distance_maps(masks: torch.Tensor) -> torch.Tensor:
 
 
 def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch | None = None,
-                 view: list[int] | None = None) -> FitTargets:
+                 view: list[int] | None = None, connected: bool = True) -> FitTargets:
     """Pad the boundary centres of ``B`` hulls into :class:`FitTargets`.
 
     ``masks`` ``(V, C, H, W)``, ``rigs`` and ``view`` (one entry per hull) are needed by the
-    improved objective only.
+    improved objective only. With ``connected`` (the default) each hull is first cut to its
+    component of largest volume (:meth:`torchcap.carve.Hull.connected`): the paper's tracker grows
+    the boundary from a seed on the previous frame's boundary (section 3.3), so it never sees the
+    phantom volumes that are not joined to the body; ``False`` fits every component.
     """
+    if connected:
+        hulls = [h.connected() for h in hulls]
     n = max(1, max(h.boundary_voxels for h in hulls))
     points = torch.zeros(len(hulls), n, 3, dtype=torch.float64)
     valid = torch.zeros(len(hulls), n, dtype=torch.bool)
@@ -280,6 +313,7 @@ class Objective:
     """The per-row objective ``(B,)`` for the fixed targets of one frame."""
 
     def __init__(self, body: SimpleDummy, targets: FitTargets, config: FitConfig):
+        config = config.resolved(name_of(body))
         self.body, self.config, self.targets = body, config, targets
         dt = config.dtype
         # the rows' centres, flat (no padding): rows of different hull sizes cost what they hold
@@ -537,7 +571,9 @@ def _fit(body: SimpleDummy, init: torch.Tensor, targets: FitTargets, config: Fit
     stages = []
     if first:
         # the coarse stage uses the hull term alone: from the standing posture the
-        # silhouette-containment term would pin limbs inside the nearest silhouette
+        # silhouette-containment term would pin limbs inside the nearest silhouette. It is the paper's
+        # objective, with the paper objective's segment weights unless weights were given (the mesh dummy's
+        # MESH_PAPER_TRACKING); its step, stopping rule and eps stay those of the objective fitted
         coarse = Objective(body, targets, config if config.objective != "improved" else replace(config, objective="paper"))
         coarse.search_every = MESH_FIRST_SEARCH_EVERY
         stages.append((coarse, config.lr_first, config.max_iterations_first))

@@ -112,6 +112,8 @@ def write_report(out: str | Path) -> Path:
              + ("Errors are the paper's vertex error for this body (section 4.4: the mean distance between corresponding "
                 "vertices of the true and recovered meshes), in mm; the posture error over its segment axes (section "
                 "4.2) is given beside it. " if body_name == "mesh" else "Posture errors are the paper's (section 4.2), in mm. ")
+             + ("Fits see each hull's component of largest volume, as the paper's tracker does (section 3.3). "
+                if config.get("components", "all") == "connected" else "Fits see every component of each hull. ")
              + "Standard deviations are over frames (population). "
              "Published values are the paper's tables for the same motion, rig and voxel size.", ""]
     comparisons = []

@@ -11,6 +11,7 @@ A config (all keys but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
     bounds = [-2, -2, 0, 2, 2, 2.2]   # carving bounds, metres (default: the 4 m x 4 m active area)
     image_size = [512, 512]           # width, height of the presets' cameras
     frames = "0:42"                   # a frame range of every motion (default: all frames)
+    components = "connected"          # fit each hull's largest component, as the paper's tracker (or "all")
 
     [fit]                             # FitConfig fields; objective may be a list
     objective = ["paper", "improved"]
@@ -59,6 +60,8 @@ RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"
                   "render_ms", "carve_ms", "fit_ms"]
 #: The mesh dummy's results add its vertex error (section 4.4).
 MESH_RESULT_COLUMNS = RESULT_COLUMNS + ["vertex_error_mm"]
+#: What a fit sees of each hull: its largest component (the paper's tracker) or all of it.
+COMPONENTS = ("connected", "all")
 _FIT_FIELDS = {f.name: f for f in fields(FitConfig) if f.name not in ("dtype", "objective")}
 
 
@@ -73,6 +76,9 @@ class SweepConfig:
     bounds: tuple[float, ...] | None = None
     image_size: tuple[int, int] = (512, 512)
     frames: str | None = None
+    components: str = "connected"
+    """``"connected"``: fit each hull's component of largest volume (the paper's tracker); ``"all"``: every
+    component."""
     objectives: tuple[str, ...] = ("paper",)
     fit: dict = field(default_factory=dict)
     """FitConfig options other than the objective."""
@@ -97,13 +103,14 @@ class SweepConfig:
     def settings(self) -> dict:
         """Everything that changes a row's numbers except the lists swept over (compared on resume)."""
         return {"body": self.body, "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
-                "frames": self.frames, "fit": {k: self.fit[k] for k in sorted(self.fit)},
+                "frames": self.frames, "components": self.components, "fit": {k: self.fit[k] for k in sorted(self.fit)},
                 "rows_per_task": self.rows_per_task}
 
     def to_toml(self) -> dict:
         out = {"title": self.title, "body": self.body, "motions": list(self.motions), "rigs": list(self.rigs),
                "voxel_mm": list(self.voxel_mm), "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
-               "fit": {"objective": list(self.objectives), **self.fit}, "run": {"rows_per_task": self.rows_per_task},
+               "components": self.components, "fit": {"objective": list(self.objectives), **self.fit},
+               "run": {"rows_per_task": self.rows_per_task},
                "notes": self.notes, "base": self.base}
         if self.frames is not None:
             out["frames"] = self.frames
@@ -151,7 +158,8 @@ def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: 
 
 def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
     """Validate a config given as a dict (the parsed TOML)."""
-    known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "fit", "run"}
+    known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
+             "fit", "run"}
     for key in raw:
         if key not in known:
             raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
@@ -191,6 +199,9 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     for key in ("title", "notes"):
         if not isinstance(raw.get(key, ""), str):
             _fail(where, key, "must be a string")
+    components = raw.get("components", "connected")
+    if components not in COMPONENTS:
+        _fail(where, "components", f"must be one of {', '.join(repr(c) for c in COMPONENTS)}, got {components!r}")
     for name in motions:
         if not _frame_ids(frames, motion_length(body, name)):
             _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(body, name)} frames)")
@@ -209,7 +220,8 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
         _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
     config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
-                         image_size=(size[0], size[1]), frames=frames, objectives=objectives, fit=fit,
+                         image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
+                         fit=fit,
                          rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config
@@ -235,6 +247,9 @@ def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, 
         elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment"):
             if not isinstance(value, int) or isinstance(value, bool):
                 _fail(where, f"fit.{key}", f"must be a whole number, got {value!r}")
+        elif key == "predict":
+            if not isinstance(value, bool):
+                _fail(where, "fit.predict", f"must be true or false, got {value!r}")
         elif not isinstance(value, (int, float)) or isinstance(value, bool):
             _fail(where, f"fit.{key}", f"must be a number, got {value!r}")
         else:
@@ -506,14 +521,16 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
     if progress is not None and done:
         progress(done)
 
+    connected = config.components == "connected"
+
     def targets():
         for f in range(done, n_frames):
             hs = [hulls[g][f] for g in task.groups]
             if objective == "improved":
                 batch = RigBatch.stack([rigs[r][f] for r in rig_names])
-                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view)
+                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view, connected=connected)
             else:
-                yield make_targets(hs)
+                yield make_targets(hs, connected=connected)
 
     def record(_t, result, ms):
         state["poses"].append(result.poses)
