@@ -75,12 +75,14 @@ STOP_DEFAULTS = {"paper": (1e-3, 10, 150), "axis": (1e-3, 10, 150), "improved": 
 #: Experiments on the run and the gymnastics at 35 mm, connected hulls (vertex error run / gymnastics, mm):
 #: the old rule 29.7 / 39.2; a constant step of 0.03: 23.3 / 20.7 (0.05: 24.4 / 22.1); with it, pelvis and
 #: trunk weighted 0.5: 21.7 / 19.3 (0.33: 21.4 / 20.0; the trunk alone 21.6 / 19.0; arms and hands raised
-#: instead, 1.5-2: 23.1 / 20.3); then stopping at 1e-4 over 15 steps, at most 250: 18.5 / 18.4 (1e-4 over 25:
-#: 19.2 / 19.6; 3e-5 over 15: 18.2 / 18.6; 1e-4 over 10: 19.2 / 18.8; 1e-4 over 15 with uniform weights and
-#: at most 150 steps: 20.5 / 20.1; a 0.02 step with 3e-4 over 10: 20.8 / 19.7). A smaller ``eps`` (1e-4) lost
-#: the run (32.2 mm). The weights follow the paper's intent (section 3.4: the small parts raised against the
-#: trunk). The whole Tables 4-7 sweep: paper objective 147 iterations per frame instead of 71.
-MESH_PAPER_TRACKING = {"lr": 0.03, "lr_decay": 1.0, "rel_tol": 1e-4, "patience": 15, "max_iterations": 250,
+#: instead, 1.5-2: 23.1 / 20.3); then stopping at 3e-5 over 15 steps, at most 250: 18.2 / 18.6, the lowest sum
+#: (1e-4 over 15: 18.5 / 18.4; 1e-4 over 25: 19.2 / 19.6; 1e-4 over 10: 19.2 / 18.8; 1e-4 over 15 with uniform
+#: weights and at most 150 steps: 20.5 / 20.1; a 0.02 step with 3e-4 over 10: 20.8 / 19.7). A smaller ``eps``
+#: (1e-4) lost the run (32.2 mm). The weights follow the paper's intent (section 3.4: the small parts raised
+#: against the trunk). Over the whole Tables 4-7 sweep 3e-5 against 1e-4 gave best means of 12.29 / 11.85 /
+#: 18.24 / 17.74 mm against 12.41 / 11.98 / 18.47 / 17.62 (walk, circular walk, run, gymnastics) for 28 % more
+#: fitting time (186 iterations per frame against 147; 71 with the old rule).
+MESH_PAPER_TRACKING = {"lr": 0.03, "lr_decay": 1.0, "rel_tol": 3e-5, "patience": 15, "max_iterations": 250,
                        "weights": (0.5, 0.5) + (1.0,) * 13}
 
 #: Whether tracking also starts each frame from a constant-velocity prediction. The paper starts from the
