@@ -140,7 +140,8 @@ MESH_RESEARCH_MOVE = 0.002
 
 
 #: Segment weights w_j of the simple dummy, chosen by the sweep in reports/weights.md (walk, P1+top, 50 and
-#: 35 mm); the mesh dummy's are uniform too (one per each of its 15 segments).
+#: 35 mm). The mesh dummy's are uniform for its improved objective and ``MESH_PAPER_TRACKING``'s for its
+#: paper objective.
 DEFAULT_WEIGHTS = (1.0,) * 14
 
 
