@@ -221,8 +221,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
         _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
     config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
                          image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
-                         fit=fit,
-                         rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
+                         fit=fit, rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config
 
@@ -396,7 +395,8 @@ def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
 @dataclass
 class Prepared:
     """What every objective of a task fits to: the true postures, the rigs, silhouettes and hulls, and the
-    render and carve times (:func:`prepare_task`)."""
+    render and carve times (:func:`prepare_task`). ``fit_hulls`` are what the fits see: each hull's largest
+    component with ``components = "connected"`` (cut once for all objectives), else ``hulls`` themselves."""
 
     poses: torch.Tensor  # (T, 32) true postures of the fitted frames
     frame_ids: list[int]
@@ -405,6 +405,7 @@ class Prepared:
     masks: torch.Tensor  # (T, R, C, H, W)
     volumes: torch.Tensor  # (T,) true volumes
     hulls: dict  # (rig, voxel) -> per-frame hulls
+    fit_hulls: dict  # the same keys
     render_ms: dict
     carve_ms: dict
 
@@ -421,7 +422,10 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
     rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
     masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
     hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
-    return Prepared(poses, frame_ids, rigs, rig_names, masks, true_volume(body, poses), hulls, render_ms, carve_ms)
+    fit_hulls = ({g: [h.connected() for h in hs] for g, hs in hulls.items()} if config.components == "connected"
+                 else hulls)
+    return Prepared(poses, frame_ids, rigs, rig_names, masks, true_volume(body, poses), hulls, fit_hulls, render_ms,
+                    carve_ms)
 
 
 def fit_task(config: SweepConfig, task: Task, prepared: Prepared, objective: str,
@@ -431,7 +435,7 @@ def fit_task(config: SweepConfig, task: Task, prepared: Prepared, objective: str
 
     body = make(config.body) if body is None else body
     p = prepared
-    fitted = _capture_task(config, task, objective, body, p.rigs, p.rig_names, p.masks, p.hulls, p.frame_ids[0],
+    fitted = _capture_task(config, task, objective, body, p.rigs, p.rig_names, p.masks, p.fit_hulls, p.frame_ids[0],
                            checkpoints, progress)
     return _rows(task, objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms, p.carve_ms,
                  fitted)
@@ -521,16 +525,14 @@ def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, 
     if progress is not None and done:
         progress(done)
 
-    connected = config.components == "connected"
-
-    def targets():
+    def targets():  # the hulls are already what the fit sees (Prepared.fit_hulls)
         for f in range(done, n_frames):
             hs = [hulls[g][f] for g in task.groups]
             if objective == "improved":
                 batch = RigBatch.stack([rigs[r][f] for r in rig_names])
-                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view, connected=connected)
+                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view, connected=False)
             else:
-                yield make_targets(hs, connected=connected)
+                yield make_targets(hs, connected=False)
 
     def record(_t, result, ms):
         state["poses"].append(result.poses)
