@@ -8,7 +8,7 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.distances import (axis_distance, nearest_surface, segment_sdf, surface_distance, to_local,
-                                 to_local_rows)
+                                 to_local_padded, to_local_rows)
 from torchcap.testing import random_poses
 
 
@@ -157,6 +157,12 @@ def test_to_local_rows_equals_padded_to_local():
     rows = torch.arange(3).repeat_interleave(50)
     flat = to_local_rows(pts.reshape(-1, 3), rows, sk)
     assert torch.allclose(flat, full.reshape(150, 14, 3), atol=1e-12)
+    # padded: rows of 50, 20 and 35 points in slots of 50 (the padding holds junk)
+    keep = torch.cat([torch.arange(50), 50 + torch.arange(20), 100 + torch.arange(35)])
+    homog = torch.cat([pts, torch.ones(3, 50, 1, dtype=torch.float64)], -1)
+    homog.reshape(-1, 4)[torch.tensor([i for i in range(150) if i not in set(keep.tolist())])] = 1e3
+    padded = to_local_padded(homog, keep, sk)
+    assert torch.allclose(padded, full.reshape(150, 14, 3)[keep], atol=1e-12)
     seg = torch.randint(0, 14, (150,), generator=gen)
     one = to_local_rows(pts.reshape(-1, 3), rows, sk, seg)
     assert torch.allclose(one, full.reshape(150, 14, 3)[torch.arange(150), seg], atol=1e-12)

@@ -10,8 +10,9 @@ import torch
 from torchcap.distances import to_local_rows
 from torchcap.mesh_body import MeshDummy
 from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, face_table, field_sq_distance,
-                                     field_sq_distance_all, nearest_patch_face, patch_distances_reference,
-                                     patch_sq_distance, point_triangle)
+                                     field_sq_distance_all, nearest_field_segment, nearest_patch_face,
+                                     patch_distances_reference, patch_sq_distance, point_triangle,
+                                     posed_face_sq_distance)
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def test_point_triangle_hand_checked():
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
 def test_closest_on_faces_equals_point_triangle(dtype):
-    """The table-driven Voronoi-region kernel against the reference over random triangles and points: points in
+    """The table-driven, branch-free kernel against the reference over random triangles and points: points in
     every region, exactly on edges and corners, in the plane, and degenerate triangles."""
     gen = torch.Generator().manual_seed(3)
     n = 6000
@@ -68,10 +69,13 @@ def test_closest_on_faces_equals_point_triangle(dtype):
     bary = bary / bary.sum(-1, keepdim=True)
     p[1100:1400] = (bary[1100:1400, :, None] * tri[1100:1400]).sum(1)  # inside the face
     ref_sq, ref_q = point_triangle(p, tri[:, 0], tri[:, 1], tri[:, 2])
-    sq, q = closest_on_faces(p.to(dtype), face_table(tri.to(dtype)))
+    sq, q = closest_on_faces(p.to(dtype).T.contiguous(), face_table(tri.to(dtype)))
     tol = 1e-10 if dtype == torch.float64 else 2e-5
     assert torch.allclose(sq.double(), ref_sq, rtol=tol, atol=tol)
-    assert torch.allclose(q.double(), ref_q, atol=tol * 10)
+    # far from a triangle the distance is flat along it, so rounding in the distances compared moves the closest
+    # point by up to about sqrt(eps sq)
+    slack = 4 * (torch.finfo(dtype).eps * ref_sq).sqrt()
+    assert ((q.T.double() - ref_q).norm(dim=-1) <= tol * 10 + slack).all()
     assert (sq[1100:1400] < tol).all() and (sq[400:1100] < tol).all()
 
 
@@ -88,6 +92,44 @@ def test_gradients_are_finite_on_the_surface(where):
     sq2, _ = face_sq_distance(q, face_table(tris), torch.zeros(1, dtype=torch.long))
     (g2,) = torch.autograd.grad(sq2.sum(), q)
     assert torch.isfinite(g2).all() and torch.allclose(g2[0], g, atol=1e-12)  # 2 (p - closest point)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_posed_face_distance_gradient_equals_autograd(seed):
+    """The hand-summed gradient of the posed distance against autograd through the obvious formula
+    ``|R^T (p - t) - q|^2``, over random frames, faces and points (some exactly on their face, corner or edge,
+    where the gradient is zero and must be finite), and the outside flag against the face normal."""
+    gen = torch.Generator().manual_seed(seed)
+    n_faces, n_frames, n = 40, 7, 900
+    tri = torch.randn(n_faces, 3, 3, generator=gen, dtype=torch.float64)
+    tri[:3, 2] = tri[:3, 0]  # degenerate
+    table = face_table(tri)
+    rot, _ = torch.linalg.qr(torch.randn(n_frames, 3, 3, generator=gen, dtype=torch.float64))
+    origin = torch.randn(n_frames, 3, generator=gen, dtype=torch.float64)
+    index = torch.randint(0, n_frames, (n,), generator=gen)
+    face = torch.randint(0, n_faces, (n,), generator=gen)
+    local = torch.randn(n, 3, generator=gen, dtype=torch.float64)
+    w = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    w = w / w.sum(-1, keepdim=True)
+    local[:100] = (w[:100, :, None] * tri[face[:100]]).sum(1)  # on the face
+    local[100:150] = tri[face[100:150], 1]  # on a corner
+    local[150:200] = 0.5 * (tri[face[150:200], 1] + tri[face[150:200], 2])  # on an edge
+    points = (rot[index] @ local[:, :, None])[:, :, 0] + origin[index]
+    weight = torch.rand(n, generator=gen, dtype=torch.float64)
+    r1, t1 = rot.clone().requires_grad_(True), origin.clone().requires_grad_(True)
+    sq, outside = posed_face_sq_distance(points, r1, t1, index, table.index_select(1, face))
+    g_r, g_t = torch.autograd.grad((weight * sq).sum(), (r1, t1))
+    r2, t2 = rot.clone().requires_grad_(True), origin.clone().requires_grad_(True)
+    moved = ((points - t2[index])[:, None, :] @ r2[index])[:, 0]
+    sq_ref, outside_ref = face_sq_distance(moved, table, face)
+    ref_r, ref_t = torch.autograd.grad((weight * sq_ref).sum(), (r2, t2))
+    assert torch.allclose(sq, sq_ref, rtol=1e-12, atol=1e-14)
+    assert torch.equal(outside, outside_ref)
+    assert torch.isfinite(g_r).all() and torch.isfinite(g_t).all()
+    assert torch.allclose(g_r, ref_r, rtol=1e-10, atol=1e-12) and torch.allclose(g_t, ref_t, rtol=1e-10, atol=1e-12)
+    assert (sq[:200] < 1e-20).all()
+    brute, _ = point_triangle(moved.detach(), tri[face, 0], tri[face, 1], tri[face, 2])
+    assert torch.allclose(sq, brute, rtol=1e-10, atol=1e-14)
 
 
 def _posed_points(dummy, seed, n=1500, spread=0.6, noise=0.04):
@@ -194,3 +236,25 @@ def test_posed_patches_are_the_skinned_surface_away_from_seams(dummy):
     rest = dummy.posed_patches(dummy.standing_pose()[None])[0]
     assert torch.allclose(rest, dummy.rest_vertices[dummy.faces], atol=1e-12)
     assert not math.isnan(float(patches.sum()))
+
+
+def test_nearest_field_segment_equals_argmin_of_lattice_distances(dummy):
+    """The fast assignment against ``field_sq_distance_all(...).argmin``: points around the posed body, some beyond
+    every lattice."""
+    pose, _, points = _posed_points(dummy, 7, n=3000, noise=0.08)
+    far = torch.randn(300, 3, generator=torch.Generator().manual_seed(8), dtype=torch.float64)
+    points = torch.cat([points, 2 * far])
+    local = to_local_rows(points, torch.zeros(len(points), dtype=torch.long), dummy(pose))
+    for dtype in (torch.float64, torch.float32):
+        fast = nearest_field_segment(dummy.fields, local.to(dtype))
+        slow = field_sq_distance_all(dummy.fields, local.to(dtype))
+        chosen = slow.gather(1, fast[:, None])[:, 0]
+        assert (chosen <= slow.amin(-1) * (1 + 1e-5) + 1e-12).all()  # the same minimum (ties: either)
+        assert (fast == slow.argmin(-1)).float().mean() > 0.999
+
+
+def test_kernel_benchmark_runs():
+    from torchcap.bench import bench_kernels
+
+    table = bench_kernels(repeats=1, points=300)
+    assert table.count("\n| ") == 6 and "nan" not in table  # header, rule and four kernels

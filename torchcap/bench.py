@@ -156,6 +156,67 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
     return "\n".join(lines)
 
 
+def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
+    """The mesh dummy's per-step distance kernels against the obvious versions they replace, float32, one call
+    each on ``points`` points near its surface (the size of a three-row fit at 25 mm), in the same run."""
+    from torchcap.distances import to_local_padded, to_local_rows
+    from torchcap.mesh_body import MeshDummy
+    from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, field_sq_distance_all,
+                                         nearest_field_segment, point_triangle, posed_face_sq_distance)
+
+    body = MeshDummy()
+    gen = torch.Generator().manual_seed(0)
+    rows = 3
+    pose = body.clamp(body.standing_pose()[None].repeat(rows, 1)
+                      + 0.4 * (torch.rand(rows, 32, generator=gen, dtype=torch.float64) - 0.5))
+    patches = body.posed_patches(pose)  # (B, F, 3, 3)
+    row = torch.arange(rows).repeat_interleave(points // rows)
+    n = len(row)
+    face = torch.randint(0, patches.shape[1], (n,), generator=gen)
+    w = torch.rand(n, 3, generator=gen, dtype=torch.float64)
+    world = ((w / w.sum(-1, keepdim=True))[..., None] * patches[row, face]).sum(1)
+    world = (world + 0.02 * torch.randn(n, 3, generator=gen, dtype=torch.float64)).float()
+    sk = body(pose.float())
+    seg = body.fields.face_segments[face]
+    flat = row * 15 + seg
+    rot, origin = sk.rotations.reshape(-1, 3, 3), sk.joints.reshape(-1, 3)
+    local = ((world - origin[flat])[:, None, :] @ rot[flat])[:, 0]
+    table = body.patch_table.float()
+    cols = table.index_select(1, face)
+    tri = body.patch_triangles.float()[face]
+
+    def posed_autograd():
+        r, t = rot.clone().requires_grad_(True), origin.clone().requires_grad_(True)
+        moved = ((world - t[flat])[:, None, :] @ r[flat])[:, 0]
+        face_sq_distance(moved, table, face)[0].sum().backward()
+
+    def posed_by_hand():
+        r, t = rot.clone().requires_grad_(True), origin.clone().requires_grad_(True)
+        posed_face_sq_distance(world, r, t, flat, cols)[0].sum().backward()
+
+    homog = torch.cat([world, torch.ones(n, 1)], -1).reshape(rows, n // rows, 4)
+    slots = torch.arange(n)
+    every = to_local_rows(world, row, sk)  # (P, 15, 3)
+    pairs = [
+        ("closest point, one triangle per point", lambda: point_triangle(local, tri[:, 0], tri[:, 1], tri[:, 2]),
+         lambda: closest_on_faces(local.T.contiguous(), cols)),
+        ("distance to a posed face, forward and backward", posed_autograd, posed_by_hand),
+        ("local coordinates in all 15 segments", lambda: to_local_rows(world, row, sk),
+         lambda: to_local_padded(homog, slots, sk)),
+        ("nearest segment by the lattices", lambda: field_sq_distance_all(body.fields, every).argmin(-1),
+         lambda: nearest_field_segment(body.fields, every)),
+    ]
+    lines = [f"{n} points, float32. The obvious versions: the reference point-triangle kernel (`point_triangle`); "
+             "autograd through the points moved into their frames; one gathered matrix per point (`to_local_rows`); "
+             "`field_sq_distance_all` then `argmin`.", "",
+             "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
+    for name, slow, fast in pairs:
+        slow(), fast()
+        a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
+        lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
+    return "\n".join(lines)
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark."""
     existing: dict[str, str] = {}
@@ -179,4 +240,5 @@ def write_report(sections: dict[str, str], path: Path) -> None:
     path.write_text("\n".join(text))
 
 
-BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh}
+BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh,
+           "kernels": bench_kernels}

@@ -69,6 +69,21 @@ def to_local_rows(points: torch.Tensor, rows: torch.Tensor, skeleton: Skeleton,
     return torch.bmm(homog[:, None, :], m[rows, segments])[:, 0]
 
 
+def to_local_padded(homog: torch.Tensor, flat: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
+    """:func:`to_local_rows` of points held padded, by one batched product per row (no gathered matrices).
+
+    Args:
+        homog: ``(B, N, 4)`` each skeleton row's points with a 1 appended (padding slots: anything finite).
+        flat: ``(P,)`` the points wanted, as indices into the ``B * N`` slots.
+
+    Returns:
+        ``(P, J, 3)`` in every segment's frame.
+    """
+    m = local_transform(skeleton)  # (B, 4, J * 3)
+    out = torch.bmm(homog, m).reshape(-1, m.shape[-1])  # (B * N, J * 3)
+    return out.index_select(0, flat).reshape(flat.shape[0], -1, 3)
+
+
 def _extrude(section_sdf: torch.Tensor, height: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
     """Exact SDF of a 2D section (signed distance ``section_sdf``) extruded over z in [0, length]."""
     wz = (height - 0.5 * length).abs() - 0.5 * length

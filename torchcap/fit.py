@@ -51,12 +51,13 @@ import torch
 from torchcap.bodies import name_of
 from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project
-from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_rows,
+from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_padded,
+                                 to_local_rows,
                                  trunk_sdf)
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
 from torchcap.mesh_body import MeshDummy, MeshSkeleton
-from torchcap.mesh_distances import face_sq_distance, field_sq_distance_all, nearest_patch_face
+from torchcap.mesh_distances import nearest_field_segment, nearest_patch_face, posed_face_sq_distance
 
 OBJECTIVES = ("paper", "axis", "improved")
 
@@ -325,8 +326,12 @@ class Objective:
         self.n_rows = targets.valid.shape[0]
         self.count = targets.counts.clamp_min(1).to(dt)
         self.mesh = isinstance(body, MeshDummy)
+        if self.mesh:  # ... and padded, for the searches' local coordinates in every segment (to_local_padded)
+            self.homog = torch.cat([targets.points, torch.ones_like(targets.points[..., :1])], -1).to(dt)  # (B, N, 4)
+            self.slots = targets.valid.reshape(-1).nonzero()[:, 0]  # (P,)
         # the mesh dummy's per-centre state (_mesh_closest): triangle, segment, where it was found, flat (row, segment)
         self._face, self._face_seg, self._anchor, self._flat, self._calls = None, None, None, None, 0
+        self._cols = None  # (15, P) the face table's columns of the centres' triangles
         self.search_every = MESH_SEARCH_EVERY
         n_seg = len(body.names) if self.mesh else N_SEGMENTS
         weights = (1.0,) * n_seg if config.weights is None else config.weights
@@ -406,8 +411,8 @@ class Objective:
         early = self._calls < MESH_SEARCH_EARLY["calls"] and self._calls % MESH_SEARCH_EARLY["every"] == 0
         if exact or self._face is None or early or self._calls % self.search_every == 0:
             with torch.no_grad():
-                local = to_local_rows(self.points, self.rows, _detached(sk))  # (P, J, 3)
-                j = field_sq_distance_all(fields, local).argmin(-1)
+                local = to_local_padded(self.homog, self.slots, _detached(sk))  # (P, J, 3)
+                j = nearest_field_segment(fields, local)
                 local_j = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
                 if self._face is None:
                     self._face, self._anchor = nearest_patch_face(fields, local_j, j, table), local_j
@@ -418,13 +423,13 @@ class Objective:
                     found = nearest_patch_face(fields, local_j[need], j[need], table, hint[need])
                     self._face = self._face.index_copy(0, need, found)
                     self._anchor = self._anchor.index_copy(0, need, local_j[need])
-                self._face_seg = j
+                self._face_seg, self._cols = j, None
                 self._flat = self.rows * sk.joints.shape[1] + j  # (P,) each centre's (row, segment)
         self._calls += 1
-        rot = sk.rotations.reshape(-1, 3, 3).index_select(0, self._flat)  # (P, 3, 3)
-        joint = sk.joints.reshape(-1, 3).index_select(0, self._flat)
-        local = ((self.points - joint)[:, None, :] @ rot)[:, 0]  # R^T (p - joint)
-        d2, outside = face_sq_distance(local, table, self._face)
+        if self._cols is None:  # the faces' columns, gathered once per search
+            self._cols = table.to(self.points.dtype).index_select(1, self._face)
+        d2, outside = posed_face_sq_distance(self.points, sk.rotations.reshape(-1, 3, 3), sk.joints.reshape(-1, 3),
+                                             self._flat, self._cols)
         return d2, self._face_seg, outside
 
     def _huber(self, d2, s):

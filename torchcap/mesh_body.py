@@ -112,10 +112,18 @@ def _kinematic_tables():
     for seg in SEGMENTS:
         depth.append(0 if seg.parent < 0 else depth[seg.parent] + 1)
     levels = [torch.tensor([j for j, d in enumerate(depth) if d == level]) for level in range(max(depth) + 1)]
-    return k_mat, k_mat @ k_mat, slots, parents, levels
+    # the forward kinematics' own layout: one extra, zero axis (its rotation is the identity) for missing slots,
+    # and each segment's parent as a position in the segments listed level by level
+    k_mat = torch.cat([k_mat, torch.zeros(1, 3, 3, dtype=DTYPE)])
+    slots = torch.where(slots >= 0, slots, len(ks))
+    order = torch.cat(levels)
+    place = torch.empty_like(order)
+    place[order] = torch.arange(len(order))
+    level_parents = [place[parents[level]] for level in levels]
+    return k_mat, k_mat @ k_mat, slots, parents, levels, level_parents, place
 
 
-_AXIS_K, _AXIS_K2, _AXIS_SLOT, _PARENTS, _LEVELS = _kinematic_tables()
+_AXIS_K, _AXIS_K2, _AXIS_SLOT, _PARENTS, _LEVELS, _LEVEL_PARENTS, _PLACE = _kinematic_tables()
 
 
 def parameter_names() -> list[str]:
@@ -181,36 +189,30 @@ class MeshDummy:
     def forward(self, poses: torch.Tensor) -> MeshSkeleton:
         """Batched forward kinematics of ``(B, 32)`` postures.
 
-        All 29 joint rotations are built at once (``I + sin(a) K + (1 - cos(a)) K^2`` about fixed axes),
-        multiplied into each segment's local rotation, then composed down the tree one depth level at a time
-        (see :func:`forward_reference` for the segment-by-segment version).
+        All 29 joint rotations are built at once (``I + sin(a) K + (1 - cos(a)) K^2`` about fixed axes, and an
+        identity for a segment's missing axes), multiplied into each segment's local rotation, then composed
+        down the tree one depth level at a time (see :func:`forward_reference` for the segment-by-segment
+        version); every step is one batched operation, which keeps the autograd graph small.
         """
         dtype = poses.dtype
         b = poses.shape[0]
-        k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)  # (29, 3, 3)
-        angles = poses[:, 3:]  # (B, 29)
+        k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)  # (30, 3, 3), the last zero
+        angles = torch.cat([poses[:, 3:], poses.new_zeros(b, 1)], 1)  # (B, 30)
         eye = torch.eye(3, dtype=dtype)
         joint_rot = eye + torch.sin(angles)[..., None, None] * k + (1 - torch.cos(angles))[..., None, None] * k2
-        local = eye.expand(b, N_SEGMENTS, 3, 3)
-        for slot in range(3):  # the segments' first, second and third axes, all segments at once
-            idx = _AXIS_SLOT[slot]
-            factor = torch.where(idx[:, None, None] >= 0, joint_rot[:, idx.clamp_min(0)], eye)
-            local = local @ factor
+        local = joint_rot.index_select(1, _AXIS_SLOT[0])  # the segments' first, second and third axes
+        for slot in (1, 2):
+            local = local @ joint_rot.index_select(1, _AXIS_SLOT[slot])
         joints_rest = self.rest_joints.to(dtype)
         offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]  # (15, 3), unused for the root
-        rot = [None] * N_SEGMENTS
-        pos = [None] * N_SEGMENTS
-        rot[0], pos[0] = local[:, 0], poses[:, 0:3]
-        for level in _LEVELS[1:]:
-            parents = _PARENTS[level]
-            parent_rot = torch.stack([rot[p] for p in parents.tolist()], 1)  # (B, L, 3, 3)
-            parent_pos = torch.stack([pos[p] for p in parents.tolist()], 1)
-            r = parent_rot @ local[:, level]
-            x = parent_pos + (parent_rot @ offsets[level][None, :, :, None])[..., 0]
-            for i, j in enumerate(level.tolist()):
-                rot[j], pos[j] = r[:, i], x[:, i]
-        rotations = torch.stack(rot, 1)  # (B, 15, 3, 3)
-        joints = torch.stack(pos, 1)  # (B, 15, 3)
+        rot, pos = [local[:, :1]], [poses[:, None, 0:3]]  # level by level, (B, L, 3, 3) and (B, L, 3)
+        for level, parents in zip(_LEVELS[1:], _LEVEL_PARENTS[1:]):
+            parent_rot = torch.cat(rot, 1).index_select(1, parents)  # (B, L, 3, 3)
+            parent_pos = torch.cat(pos, 1).index_select(1, parents)
+            rot.append(parent_rot @ local.index_select(1, level))
+            pos.append(parent_pos + (parent_rot @ offsets[level][None, :, :, None])[..., 0])
+        rotations = torch.cat(rot, 1).index_select(1, _PLACE)  # (B, 15, 3, 3) in segment order
+        joints = torch.cat(pos, 1).index_select(1, _PLACE)  # (B, 15, 3)
         ends = joints + (rotations @ (self.rest_ends.to(dtype) - joints_rest)[None, :, :, None])[..., 0]
         return MeshSkeleton(joints, rotations, ends)
 
@@ -321,7 +323,7 @@ class MeshDummy:
 
     @cached_property
     def patch_table(self) -> torch.Tensor:
-        """``(F, 15)`` :func:`torchcap.mesh_distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
+        """``(15, F)`` :func:`torchcap.mesh_distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
         from torchcap.mesh_distances import face_table
 
         return face_table(self.patch_triangles)

@@ -241,6 +241,39 @@ def field_sq_distance_all(fields: PatchFields, local: torch.Tensor) -> torch.Ten
     return torch.where(outside > 0, (sq.clamp_min(0).sqrt() + outside) ** 2, sq)
 
 
+def nearest_field_segment(fields: PatchFields, local: torch.Tensor) -> torch.Tensor:
+    """``field_sq_distance_all(fields, local).argmin(-1)``: the segment ``(P,)`` whose patch is nearest by the
+    lattices, for points ``(P, J, 3)`` given in every segment's frame (no gradient).
+
+    The same interpolation, arranged for speed: the lattices are stored with their axes reversed, so the
+    points go to ``grid_sample`` as they are, in one affine map, and the segments are compared by distance.
+    """
+    dt = local.dtype
+    vol, scale, shift, top, metres = _sampling(fields, dt)
+    g = torch.addcmul(shift, local.transpose(0, 1), scale)  # (J, P, 3) grid coordinates
+    clamped = torch.maximum(torch.minimum(g, top), -torch.ones_like(top))
+    outside = ((g - clamped).square() @ metres.square()).sqrt()  # (J, P) beyond the lattice, metres
+    sq = torch.nn.functional.grid_sample(vol, clamped[:, None, None], mode="bilinear", padding_mode="border",
+                                         align_corners=True)[:, 0, 0, 0]  # (J, P)
+    return (sq.clamp_min(0).sqrt() + outside).min(0).indices  # (several times faster than argmin(0) here)
+
+
+def _sampling(fields: PatchFields, dtype: torch.dtype):
+    """What :func:`nearest_field_segment` needs, cached per dtype: the padded lattices with reversed axes
+    ``(J, 1, Z, Y, X)``, the affine map from local points to grid coordinates (``(J, 1, 3)`` scale and shift),
+    each lattice's upper corner in grid coordinates ``(J, 1, 3)`` and the metres per grid unit ``(3,)``."""
+    cache = fields.__dict__.setdefault("_sampling", {})
+    if dtype not in cache:
+        vol = fields.volumes(dtype).permute(0, 1, 4, 3, 2).contiguous()
+        size = torch.tensor(fields.volumes(dtype).shape[2:], dtype=torch.float64) - 1  # (3,) x, y, z
+        unit = fields.spacing * size / 2  # metres per grid unit
+        scale = (1 / unit).expand(fields.origin.shape)
+        shift = -fields.origin / unit - 1
+        top = 2 * (fields.shape - 1).to(torch.float64) / size - 1
+        cache[dtype] = (vol, scale[:, None].to(dtype), shift[:, None].to(dtype), top[:, None].to(dtype), unit.to(dtype))
+    return cache[dtype]
+
+
 def patch_triangles(rest_vertices: torch.Tensor, faces: torch.Tensor, face_seg: torch.Tensor,
                     rest_joints: torch.Tensor) -> torch.Tensor:
     """``(F, 3, 3)`` every face in the rest frame of the segment whose patch it belongs to."""
@@ -248,13 +281,12 @@ def patch_triangles(rest_vertices: torch.Tensor, faces: torch.Tensor, face_seg: 
 
 
 def face_table(triangles: torch.Tensor) -> torch.Tensor:
-    """``(F, 15)`` what :func:`closest_on_faces` needs of each triangle ``(F, 3, 3)``, packed so one gather fetches
-    it: the corner ``a``, the edges ``ab`` and ``ac``, the normal ``ab x ac`` (3 columns each), then
-    ``ab.ab``, ``ac.ac`` and ``ab.ac``.
+    """``(15, F)`` what :func:`closest_on_faces` needs of each triangle ``(F, 3, 3)``, one column per triangle (the
+    kernels work on rows of contiguous values, one per triangle or point): the corner ``a``, the edges ``ab`` and
+    ``ac``, the normal ``ab x ac`` (3 rows each), then ``ab.ab``, ``ac.ac`` and ``ab.ac``.
 
     A degenerate triangle (no area) is the segment of its longest edge, stored as ``a`` = its start and
-    ``ab = ac`` = the edge, for which the Voronoi regions of :func:`_region_params` give the closest point of
-    that segment (its normal is zero).
+    ``ab = ac`` = the edge, whose closest point :func:`closest_on_faces` finds on that segment (its normal is zero).
     """
     a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
     ab, ac = b - a, c - a
@@ -269,55 +301,61 @@ def face_table(triangles: torch.Tensor) -> torch.Tensor:
         ac = torch.where(flat[:, None], edge, ac)
         n = torch.where(flat[:, None], torch.zeros_like(n), n)
     dots = torch.stack([(ab * ab).sum(-1), (ac * ac).sum(-1), (ab * ac).sum(-1)], -1)
-    return torch.cat([a, ab, ac, n, dots], -1)
+    return torch.cat([a, ab, ac, n, dots], -1).T.contiguous()
 
 
-def _region_params(d1: torch.Tensor, d2: torch.Tensor, rows: torch.Tensor):
-    """The closest point's parameters ``(s, t)`` (``a + s ab + t ac``), each ``(Q,)``, from ``d1 = ab.(p - a)``,
-    ``d2 = ac.(p - a)`` and the :func:`face_table` rows ``(Q, 15)``: the Voronoi region of the triangle's corners,
-    edges or face that holds the point (Ericson, *Real-Time Collision Detection*, 5.1.5)."""
-    bb, cc, bc = rows[:, 12], rows[:, 13], rows[:, 14]
-    d3, d4 = d1 - bb, d2 - bc  # ab.(p - b), ac.(p - b)
-    d5, d6 = d1 - bc, d2 - cc  # ab.(p - c), ac.(p - c)
-    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
-    one = torch.ones_like(d1)
-    zero = torch.zeros_like(d1)
+# The kernels below select with float arithmetic only: on the CPU, comparisons producing booleans and
+# torch.where cost 5 to 25 times an elementwise multiply (`torchcap bench mesh` times the kernel).
 
-    def ratio(num, den):
-        return num / torch.where(den != 0, den, one)
-
-    area = va + vb + vc  # = |ab x ac|^2
-    s, t = ratio(vb, area), ratio(vc, area)  # the face
-    # the regions in reverse order of Ericson's tests, so that the first test that holds wins
-    e4, e5 = d4 - d3, d5 - d6
-    e_bc = (va <= 0) & (e4 >= 0) & (e5 >= 0)
-    w = ratio(e4, e4 + e5)
-    s, t = torch.where(e_bc, 1 - w, s), torch.where(e_bc, w, t)
-    e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    s, t = torch.where(e_ac, zero, s), torch.where(e_ac, ratio(d2, d2 - d6), t)
-    at_c = (d6 >= 0) & (d5 <= d6)
-    s, t = torch.where(at_c, zero, s), torch.where(at_c, one, t)
-    e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    s, t = torch.where(e_ab, ratio(d1, d1 - d3), s), torch.where(e_ab, zero, t)
-    at_b = (d3 >= 0) & (d4 <= d3)
-    s, t = torch.where(at_b, one, s), torch.where(at_b, zero, t)
-    at_a = (d1 <= 0) & (d2 <= 0)
-    return torch.where(at_a, zero, s), torch.where(at_a, zero, t)
+def _step(x: torch.Tensor) -> torch.Tensor:
+    """1 where ``x > 0``, else 0 (NaN stays NaN)."""
+    return x.sign().clamp_min(0)
 
 
-def closest_on_faces(p: torch.Tensor, rows: torch.Tensor):
-    """:func:`point_triangle` for points ``p`` ``(Q, 3)`` and their triangles' :func:`face_table` rows ``(Q, 15)``:
-    squared distance ``(Q,)`` and closest point ``(Q, 3)`` (no gradient needed or given).
+def _ratio(num: torch.Tensor, den: torch.Tensor) -> torch.Tensor:
+    """``num / den``, and ``num`` where ``den`` is 0 (``den >= 0``; a negative one, from rounding, divides by
+    ``den + 2`` and its result is discarded by the callers)."""
+    return num / (den + (1 - den.sign()))
 
-    The closest point is ``a + s ab + t ac`` in the Voronoi region that holds the point (:func:`_region_params`);
-    with the edges' dot products in the table, a point costs two dot products and scalar arithmetic
-    (degenerate triangles: see :func:`face_table`).
+
+def closest_on_faces(p: torch.Tensor, cols: torch.Tensor):
+    """Closest points of triangles to points, one triangle per point: ``p`` ``(3, Q)`` and the triangles'
+    :func:`face_table` columns ``(15, Q)``; squared distance ``(Q,)`` and closest point ``(3, Q)`` (no gradient
+    needed or given; :func:`point_triangle` is the reference).
+
+    The closest point is ``a + s ab + t ac``: the projection onto the plane when its barycentric coordinates
+    ``(s, t)`` are inside the triangle (edges included), otherwise the nearest of the three edges' clamped
+    projections (ties: either, they are the same corner). Every candidate is a point of the triangle and the
+    nearest is kept, so rounding on a near-degenerate triangle cannot return a point off it; degenerate ones
+    (see :func:`face_table`) have no inside and get their segment's closest point.
     """
-    a, ab, ac = rows[:, 0:3], rows[:, 3:6], rows[:, 6:9]
+    a, ab, ac = cols[0:3], cols[3:6], cols[6:9]
+    bb, cc, bc = cols[12], cols[13], cols[14]
     ap = p - a
-    s, t = _region_params((ab * ap).sum(-1), (ac * ap).sum(-1), rows)
-    q = a + s[:, None] * ab + t[:, None] * ac
-    return ((p - q) ** 2).sum(-1), q
+    d1, d2, pp = (ab * ap).sum(0), (ac * ap).sum(0), (ap * ap).sum(0)
+    # each edge's closest point, as (s, t), and its squared distance |ap - s ab - t ac|^2
+    t_ab = _ratio(d1, bb).clamp(0, 1)
+    sq_ab = pp - t_ab * (2 * d1 - t_ab * bb)
+    t_ac = _ratio(d2, cc).clamp(0, 1)
+    sq_ac = pp - t_ac * (2 * d2 - t_ac * cc)
+    ee, de = bb + cc - 2 * bc, d2 - d1 - bc + bb  # |c - b|^2, (p - b).(c - b)
+    t_bc = _ratio(de, ee).clamp(0, 1)
+    sq_bc = (pp - 2 * d1 + bb) - t_bc * (2 * de - t_bc * ee)
+    take = _step(sq_ab - sq_ac)  # edge ac strictly nearer than ab
+    s, t = t_ab - take * t_ab, take * t_ac
+    best = sq_ab + take * (sq_ac - sq_ab)
+    take = _step(best - sq_bc)  # edge bc strictly nearer than both
+    s, t, best = s + take * (1 - t_bc - s), t + take * (t_bc - t), best + take * (sq_bc - best)
+    # the face: the projection's barycentric coordinates, kept when inside the triangle (edges included) and
+    # no farther than the nearest edge (which it never is unless rounding spoiled a near-degenerate triangle's)
+    area = bb * cc - bc * bc  # |ab x ac|^2
+    fs, ft = _ratio(cc * d1 - bc * d2, area), _ratio(bb * d2 - bc * d1, area)
+    sq_face = pp - 2 * (fs * d1 + ft * d2) + fs * fs * bb + ft * ft * cc + 2 * fs * ft * bc
+    inside = (1 - _step(-torch.minimum(torch.minimum(fs, ft), 1 - fs - ft))) * _step(area)
+    take = inside * (1 - _step(sq_face - best))
+    s, t = s + take * (fs - s), t + take * (ft - t)
+    q = a + s * ab + t * ac
+    return ((p - q) ** 2).sum(0), q
 
 
 def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, table: torch.Tensor,
@@ -333,31 +371,34 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
     Args:
         local: ``(P, 3)`` the points in their segment's rest frame.
         seg: ``(P,)`` each point's segment.
-        table: ``(F, 15)`` :func:`face_table` of :func:`patch_triangles`.
+        table: ``(15, F)`` :func:`face_table` of :func:`patch_triangles`.
         hint: optional ``(P,)`` a face of each point's patch (any face of the segment ``seg``), or -1 for none.
     """
     with torch.no_grad():
+        n_points = local.shape[0]
         _, _, _, node, _ = _cell(fields, local, seg)
-        rows = table.to(local.dtype)
+        cols = table.to(local.dtype)
+        p = local.T.contiguous()  # (3, P)
         reach = (local - _node_position(fields, node, seg).to(local.dtype)).norm(dim=-1)  # |p - n|
-        bound = fields.values(local.dtype)[node].clamp_min(0).sqrt() + reach
+        bound = fields.values(local.dtype).index_select(0, node).clamp_min(0).sqrt() + reach
         if hint is not None and len(hint):
-            known = hint >= 0
-            d_hint, _ = closest_on_faces(local, rows[hint.clamp_min(0)])
-            bound = torch.where(known, torch.minimum(bound, d_hint.sqrt()), bound)
-        start, stop = fields.cand_start[node], fields.cand_start[node + 1]
-        count = stop - start
-        point = torch.repeat_interleave(torch.arange(local.shape[0]), count)  # (Q,) pair -> point
-        first = torch.cumsum(count, 0) - count
-        slot = start[point] + torch.arange(point.shape[0]) - first[point]  # (Q,) index into cand
+            d_hint, _ = closest_on_faces(p, cols.index_select(1, hint.clamp_min(0)))
+            bound = torch.where(hint >= 0, torch.minimum(bound, d_hint.sqrt()), bound)
+        start = fields.cand_start.index_select(0, node)
+        count = fields.cand_start.index_select(0, node + 1) - start
+        point = torch.repeat_interleave(torch.arange(n_points), count)  # (Q,) pair -> point
+        shift = start - (torch.cumsum(count, 0) - count)  # slot = shift[point] + pair index
+        slot = torch.arange(point.shape[0]) + shift.index_select(0, point)  # (Q,) index into cand
         limit = bound + reach + 1e-6  # the slack covers rounding (and float16's below 6e-5 m)
-        keep = (fields.cand_dist[slot].to(local.dtype) <= limit[point]).nonzero()[:, 0]
-        point, face = point[keep], fields.cand[slot[keep]].long()
-        d, _ = closest_on_faces(local[point], rows[face])
-        best = torch.full((local.shape[0],), float("inf"), dtype=d.dtype).scatter_reduce(0, point, d, "amin")
-        hit = (d <= best[point]).nonzero()[:, 0]
-        pick = torch.full((local.shape[0],), point.shape[0], dtype=torch.long).scatter_reduce(0, point[hit], hit, "amin")
-        return face[pick]
+        keep = (fields.cand_dist.index_select(0, slot).to(local.dtype) <= limit.index_select(0, point)).nonzero()[:, 0]
+        point = point.index_select(0, keep)
+        face = fields.cand.index_select(0, slot.index_select(0, keep)).long()
+        d, _ = closest_on_faces(p.index_select(1, point), cols.index_select(1, face))
+        best = torch.full((n_points,), float("inf"), dtype=d.dtype).scatter_reduce(0, point, d, "amin")
+        hit = (d <= best.index_select(0, point)).nonzero()[:, 0]
+        pick = torch.full((n_points,), point.shape[0], dtype=torch.long).scatter_reduce(
+            0, point.index_select(0, hit), hit, "amin")
+        return face.index_select(0, pick)
 
 
 def _node_position(fields: PatchFields, node: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
@@ -371,14 +412,60 @@ def _node_position(fields: PatchFields, node: torch.Tensor, seg: torch.Tensor) -
 
 def face_sq_distance(local: torch.Tensor, table: torch.Tensor, face: torch.Tensor):
     """Exact squared distance ``(P,)`` of points given in their segment's rest frame ``(P, 3)`` to one patch
-    face each (``face`` ``(P,)`` rows of the :func:`face_table` ``table``), differentiable in the points; and
+    face each (``face`` ``(P,)`` columns of the :func:`face_table` ``table``), differentiable in the points; and
     whether each point lies on the face's outer side ``(P,)``."""
     with torch.no_grad():
-        rows = table.to(local.dtype)[face]  # (P, 15)
-        _, q = closest_on_faces(local.detach(), rows)
-        outside = ((local.detach() - q) * rows[:, 9:12]).sum(-1) > 0
+        cols = table.to(local.dtype).index_select(1, face)  # (15, P)
+        _, q = closest_on_faces(local.detach().T.contiguous(), cols)
+        q = q.T
+        outside = ((local.detach() - q) * cols[9:12].T).sum(-1) > 0
     # the closest point's own motion does not change the distance to first order: d(|p - q|^2)/dp = 2 (p - q)
     return ((local - q) ** 2).sum(-1), outside
+
+
+class _PosedFaceSqDistance(torch.autograd.Function):
+    """:func:`posed_face_sq_distance`, with its gradient summed per frame (see there)."""
+
+    @staticmethod
+    def forward(ctx, rotations, joints, points, index, cols):
+        r = rotations.reshape(-1, 9).T.contiguous().index_select(1, index).view(3, 3, -1)  # (3, 3, P) R[m, k]
+        v = points.T - joints.T.contiguous().index_select(1, index)  # (3, P) p - t
+        local = (r * v[:, None, :]).sum(0)  # (3, P) R^T (p - t)
+        _, q = closest_on_faces(local, cols)
+        e = local - q  # (3, P) the residual in the frame
+        outside = (e * cols[9:12]).sum(0) > 0
+        ctx.mark_non_differentiable(outside)
+        ctx.save_for_backward(rotations, joints, points, index, e)
+        return (e * e).sum(0), outside
+
+    @staticmethod
+    def backward(ctx, grad, _):
+        rotations, joints, points, index, e = ctx.saved_tensors
+        a = 2 * grad[:, None] * e.T  # (P, 3) dL/dlocal of every point
+        s = rotations.shape[0]
+        # dL/dR = sum (p - t) a^T and dL/dt = -R sum a, over each frame's points, in one scatter
+        both = torch.cat([a, (points[:, :, None] * a[:, None, :]).reshape(-1, 9)], 1)  # (P, 12)
+        sums = a.new_zeros(s, 12).index_add_(0, index, both)
+        sum_a, sum_pa = sums[:, :3], sums[:, 3:].reshape(s, 3, 3)
+        grad_rotations = sum_pa - joints[:, :, None] * sum_a[:, None, :]
+        grad_joints = -(rotations @ sum_a[:, :, None])[:, :, 0]
+        return grad_rotations, grad_joints, None, None, None
+
+
+def posed_face_sq_distance(points: torch.Tensor, rotations: torch.Tensor, joints: torch.Tensor,
+                           index: torch.Tensor, faces: torch.Tensor):
+    """Exact squared distance ``(P,)`` of world points ``(P, 3)`` to one patch face each, the face posed rigidly
+    by one of ``S`` frames (rotation ``(S, 3, 3)``, origin ``(S, 3)``; point ``i`` uses frame ``index[i]``):
+    ``|R^T (p - t) - q|^2``, ``q`` the face's closest point to ``R^T (p - t)``; and whether each point lies on
+    the face's outer side ``(P,)``. ``faces`` ``(15, P)`` holds each point's face's :func:`face_table` column
+    (``table.index_select(1, face)``, in the points' dtype: a fit keeps it between searches).
+
+    Differentiable in ``rotations`` and ``joints``, with the gradient of :func:`face_sq_distance` of the points
+    moved into their frames, but summed per frame by hand: ``dL/dR = sum_i (p_i - t) a_i^T`` and
+    ``dL/dt = -R sum_i a_i`` with ``a_i = 2 dL/dd_i (R^T (p_i - t) - q_i)`` (the closest point's own motion does
+    not change the distance to first order): one scatter instead of autograd's graph over every point.
+    """
+    return _PosedFaceSqDistance.apply(rotations, joints, points, index, faces)
 
 
 def patch_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor, table: torch.Tensor):
