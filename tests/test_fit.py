@@ -305,3 +305,32 @@ def test_fit_is_deterministic_across_processes():
     runs = [subprocess.run([sys.executable, "-c", DETERMINISM], capture_output=True, text=True, check=True).stdout
             for _ in range(3)]
     assert runs[0] == runs[1] == runs[2] and len(runs[0].strip()) == 40
+
+
+@pytest.mark.parametrize("body_name", ["simple", "mesh"])
+def test_linear_projection_of_samples_equals_project(body_name):
+    """Without lens distortion the containment term maps each segment's samples to pixels with one matrix per
+    (row, camera, segment); it must agree with posing the samples and calling project(), and the containment
+    value with either path."""
+    from torchcap.bodies import make
+
+    body = make(body_name)
+    gen = torch.Generator().manual_seed(11)
+    rows = 3
+    poses = body.clamp(body.standing_pose()[None].repeat(rows, 1)
+                       + 0.6 * (torch.rand(rows, 32, generator=gen, dtype=torch.float64) - 0.5))
+    rig = preset("P1+top")
+    masks = render(body, poses[:1], rig)
+    hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    targets = make_targets([hull] * rows, masks, rig.batch(), [0] * rows)
+    for dtype in (torch.float64, torch.float32):
+        objective = Objective(body, targets, FitConfig(objective="improved", dtype=dtype))
+        assert objective.linear_cameras
+        sk = body(poses.to(dtype))
+        fast, slow = objective._sample_pixels(sk), objective._sample_pixels_reference(sk)
+        tol = 1e-9 if dtype == torch.float64 else 2e-3  # pixels (float32 rounds 1e-7 of ~600)
+        for a, b in zip(fast, slow):
+            assert torch.allclose(a, b, rtol=0, atol=tol)
+        value = objective._containment(sk)
+        objective.linear_cameras = False
+        assert torch.allclose(value, objective._containment(sk), rtol=1e-4 if dtype == torch.float32 else 1e-10)

@@ -349,6 +349,10 @@ class Objective:
             self.rigs = _cast(targets.rigs.index(rows), dt)
             self.maps_rows = self.maps[rows].to(dt)  # (B, C, H, W)
             self.focal = self.rigs.K[..., 0, 0].to(dt)  # (B, C)
+            # without lens distortion a sample's pixel is linear in it: K (R_cam (R_seg s + t_seg) + t_cam)
+            self.linear_cameras = not bool((self.rigs.dist != 0).any())
+            self.KR = self.rigs.K @ self.rigs.R  # (B, C, 3, 3)
+            self.Kt = (self.rigs.K @ self.rigs.t[..., None])[..., 0]  # (B, C, 3)
 
     def subset(self, rows: torch.Tensor) -> "Objective":
         """The same objective for some of its rows ``(R,)`` (ascending) only; the mesh dummy's triangle of each
@@ -463,14 +467,11 @@ class Objective:
 
     def _containment(self, sk) -> torch.Tensor:
         """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras."""
-        pts = torch.einsum("bjck,jmk->bjmc", sk.frames, self.samples) + sk.starts[:, :, None]
-        pts = pts.reshape(pts.shape[0], -1, 3)  # (B, P, 3)
-        uv, depth = project(pts, self.rigs)
-        b, c, p, _ = uv.shape
+        u, v, depth = self._sample_pixels(sk) if self.linear_cameras else self._sample_pixels_reference(sk)
+        b, c, p = u.shape
         h, w = self.maps_rows.shape[-2:]
-        sizes = self.rigs.sizes.to(pts.dtype)  # (B, C, 2)
+        sizes = self.rigs.sizes.to(u.dtype)  # (B, C, 2)
         wi, hi = sizes[..., 0, None], sizes[..., 1, None]
-        u, v = uv[..., 0], uv[..., 1]
         off_u = torch.relu(-u) + torch.relu(u - (wi - 1))
         off_v = torch.relu(-v) + torch.relu(v - (hi - 1))
         grid = torch.stack([u / (w - 1) * 2 - 1, v / (h - 1) * 2 - 1], -1).reshape(b * c, 1, p, 2)
@@ -478,8 +479,26 @@ class Objective:
                                                   padding_mode="border", align_corners=True).reshape(b, c, p)
         px = sampled + torch.sqrt(off_u * off_u + off_v * off_v + 1e-12) * ((off_u > 0) | (off_v > 0))
         metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
-        present = self.rigs.camera_mask[..., None].to(pts.dtype)
+        present = self.rigs.camera_mask[..., None].to(u.dtype)
         return (metres * metres * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
+
+    def _sample_pixels(self, sk):
+        """Pixel coordinates ``u``, ``v`` and depth, each ``(B, C, P)``, of the dummy's surface samples in every
+        camera without lens distortion: one ``3 x 3`` map per (row, camera, segment), ``K R_cam R_seg``, and
+        its offset (:meth:`_sample_pixels_reference` is the general version, through :func:`project`)."""
+        maps = torch.einsum("bcik,bjkl->bcjil", self.KR, sk.frames)  # (B, C, J, 3, 3)
+        shift = torch.einsum("bcik,bjk->bcji", self.KR, sk.starts) + self.Kt[:, :, None]  # (B, C, J, 3)
+        hom = torch.einsum("bcjil,jml->bcijm", maps, self.samples) + shift.transpose(2, 3)[..., None]
+        hom = hom.reshape(*hom.shape[:3], -1)  # (B, C, 3, P): (u z, v z, z)
+        depth = hom[:, :, 2]
+        safe = torch.where(depth.abs() > 1e-12, depth, torch.full_like(depth, 1e-12))
+        return hom[:, :, 0] / safe, hom[:, :, 1] / safe, depth
+
+    def _sample_pixels_reference(self, sk):
+        """:meth:`_sample_pixels` for any cameras: the samples posed in the world, then :func:`project`."""
+        pts = torch.einsum("bjck,jmk->bjmc", sk.frames, self.samples) + sk.starts[:, :, None]
+        uv, depth = project(pts.reshape(pts.shape[0], -1, 3), self.rigs)  # (B, C, P, 2), (B, C, P)
+        return uv[..., 0], uv[..., 1], depth
 
 
 def _detached(sk):
