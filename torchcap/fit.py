@@ -80,9 +80,10 @@ STOP_DEFAULTS = {"paper": (1e-3, 10, 150), "axis": (1e-3, 10, 150), "improved": 
 #: (1e-4 over 15: 18.5 / 18.4; 1e-4 over 25: 19.2 / 19.6; 1e-4 over 10: 19.2 / 18.8; 1e-4 over 15 with uniform
 #: weights and at most 150 steps: 20.5 / 20.1; a 0.02 step with 3e-4 over 10: 20.8 / 19.7). A smaller ``eps``
 #: (1e-4) lost the run (32.2 mm). The weights follow the paper's intent (section 3.4: the small parts raised
-#: against the trunk). Over the whole Tables 4-7 sweep 3e-5 against 1e-4 gave best means of 12.29 / 11.85 /
-#: 18.24 / 17.74 mm against 12.41 / 11.98 / 18.47 / 17.62 (walk, circular walk, run, gymnastics) for 28 % more
-#: fitting time (186 iterations per frame against 147; 71 with the old rule).
+#: against the trunk). Over the whole Tables 4-7 sweep (before the faster kernels, which changed only rounding) 3e-5
+#: against 1e-4 gave best means of 12.29 / 11.85 / 18.24 / 17.74 mm against 12.41 / 11.98 / 18.47 / 17.62 (walk,
+#: circular walk, run, gymnastics) for 28 % more fitting time (186 iterations per frame against 147; 71 with the
+#: old rule); with the faster kernels 3e-5 gives 12.12 / 11.92 / 18.32 / 17.84.
 MESH_PAPER_TRACKING = {"lr": 0.03, "lr_decay": 1.0, "rel_tol": 3e-5, "patience": 15, "max_iterations": 250,
                        "weights": (0.5, 0.5) + (1.0,) * 13}
 

@@ -304,8 +304,9 @@ def face_table(triangles: torch.Tensor) -> torch.Tensor:
     return torch.cat([a, ab, ac, n, dots], -1).T.contiguous()
 
 
-# The kernels below select with float arithmetic only: on the CPU, comparisons producing booleans and
-# torch.where cost 5 to 25 times an elementwise multiply (`torchcap bench mesh` times the kernel).
+# The kernels below select with float arithmetic only: on this CPU, on 20000 values, a comparison producing
+# booleans cost 2 to 5 times an elementwise multiply and torch.where 8 to 30 times (float64, float32);
+# `torchcap bench kernels` times the kernel against the reference.
 
 def _step(x: torch.Tensor) -> torch.Tensor:
     """1 where ``x > 0``, else 0 (NaN stays NaN)."""
