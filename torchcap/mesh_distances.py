@@ -350,7 +350,8 @@ def closest_on_faces(p: torch.Tensor, cols: torch.Tensor):
     # the face: the projection's barycentric coordinates, kept when inside the triangle (edges included) and
     # no farther than the nearest edge (which it never is unless rounding spoiled a near-degenerate triangle's)
     area = bb * cc - bc * bc  # |ab x ac|^2
-    fs, ft = _ratio(cc * d1 - bc * d2, area), _ratio(bb * d2 - bc * d1, area)
+    # (clamped, so that a near-zero area cannot make them infinite: a value outside [0, 1] stays outside it)
+    fs, ft = _ratio(cc * d1 - bc * d2, area).clamp(-1, 2), _ratio(bb * d2 - bc * d1, area).clamp(-1, 2)
     sq_face = pp - 2 * (fs * d1 + ft * d2) + fs * fs * bb + ft * ft * cc + 2 * fs * ft * bc
     inside = (1 - _step(-torch.minimum(torch.minimum(fs, ft), 1 - fs - ft))) * _step(area)
     take = inside * (1 - _step(sq_face - best))
