@@ -52,8 +52,7 @@ from torchcap.bodies import name_of
 from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project
 from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_padded,
-                                 to_local_rows,
-                                 trunk_sdf)
+                                 to_local_rows, trunk_sdf)
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
 from torchcap.mesh_body import MeshDummy, MeshSkeleton
