@@ -305,7 +305,7 @@ def face_table(triangles: torch.Tensor) -> torch.Tensor:
 
 
 # The kernels below select with float arithmetic only: on this CPU, on 20000 values, a comparison producing
-# booleans cost 2 to 5 times an elementwise multiply and torch.where 8 to 30 times (float64, float32);
+# booleans cost 2 to 6 times an elementwise multiply and torch.where 8 to 30 times (float64, float32);
 # `torchcap bench kernels` times the kernel against the reference.
 
 def _step(x: torch.Tensor) -> torch.Tensor:
