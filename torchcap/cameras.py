@@ -221,6 +221,11 @@ def to_camera(points: torch.Tensor, rigs: RigBatch) -> torch.Tensor:
     return torch.einsum("bcij,bnj->bcni", rigs.R, points) + rigs.t[:, :, None, :]
 
 
+def safe_depth(depth: torch.Tensor) -> torch.Tensor:
+    """``depth`` ``(*)`` with values within 1e-12 of zero replaced by 1e-12, to divide by."""
+    return torch.where(depth.abs() > 1e-12, depth, torch.full_like(depth, 1e-12))
+
+
 def project(points: torch.Tensor, rigs: RigBatch) -> tuple[torch.Tensor, torch.Tensor]:
     """Project world points into every camera of every rig.
 
@@ -235,8 +240,7 @@ def project(points: torch.Tensor, rigs: RigBatch) -> tuple[torch.Tensor, torch.T
     """
     cam = to_camera(points, rigs)  # (B, C, N, 3)
     depth = cam[..., 2]
-    safe = torch.where(depth.abs() > 1e-12, depth, torch.full_like(depth, 1e-12))
-    xy = cam[..., :2] / safe[..., None]
+    xy = cam[..., :2] / safe_depth(depth)[..., None]
     xy = distort(xy, rigs.dist)
     K = rigs.K
     u = K[..., 0, 0, None] * xy[..., 0] + K[..., 0, 1, None] * xy[..., 1] + K[..., 0, 2, None]

@@ -50,7 +50,7 @@ import torch
 
 from torchcap.bodies import name_of
 from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
-from torchcap.cameras import RigBatch, project
+from torchcap.cameras import RigBatch, project, safe_depth
 from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_padded,
                                  to_local_rows, trunk_sdf)
 from torchcap.errors import TorchcapError
@@ -491,7 +491,7 @@ class Objective:
         hom = torch.einsum("bcjil,jml->bcijm", maps, self.samples) + shift.transpose(2, 3)[..., None]
         hom = hom.reshape(*hom.shape[:3], -1)  # (B, C, 3, P): (u z, v z, z)
         depth = hom[:, :, 2]
-        safe = torch.where(depth.abs() > 1e-12, depth, torch.full_like(depth, 1e-12))
+        safe = safe_depth(depth)
         return hom[:, :, 0] / safe, hom[:, :, 1] / safe, depth
 
     def _sample_pixels_reference(self, sk):
