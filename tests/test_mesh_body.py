@@ -159,3 +159,32 @@ def test_vectorised_kinematics_equal_the_segment_by_segment_version(dummy):
     a, b = dummy(poses), dummy.forward_reference(poses)
     for x, y in ((a.joints, b.joints), (a.rotations, b.rotations), (a.ends, b.ends)):
         assert torch.allclose(x, y, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_written_out_kinematics_gradient_equals_autograds_bit_for_bit(dummy, dtype):
+    """The forward kinematics' own backward runs autograd's operations: the same values and gradients, to the
+    last bit, for any mix of outputs used (the tracker amplifies last-bit differences); and it agrees with
+    autograd through the segment-by-segment version."""
+    gen = torch.Generator().manual_seed(9)
+    for trial in range(12):
+        rows = (1, 3, 6)[trial % 3]
+        poses = random_poses(gen, rows, dummy, spread=1.0)
+        if trial % 4 == 0:
+            poses[:, 3:] = 0.0  # every angle zero
+        poses = poses.to(dtype)
+        weights = [torch.randn(rows, 15, *tail, generator=gen, dtype=torch.float64).to(dtype)
+                   for tail in ((3,), (3, 3), (3,))]
+        uses = [(True, True, True), (True, False, False), (False, True, False), (False, False, True)][trial % 4]
+        results = []
+        for forward in (dummy.forward, dummy.forward_autograd, dummy.forward_reference):
+            p = poses.clone().requires_grad_(True)
+            sk = forward(p)
+            outputs = (sk.joints, sk.rotations, sk.ends)
+            loss = sum((out * w).sum() for out, w, used in zip(outputs, weights, uses) if used)
+            loss.backward()
+            results.append((sk.joints.detach(), sk.rotations.detach(), sk.ends.detach(), p.grad))
+        for mine, autograd, reference in zip(*results):
+            assert torch.equal(mine, autograd)
+            assert torch.allclose(mine, reference, rtol=0, atol=1e-12 if dtype == torch.float64 else 1e-4)
+            assert torch.isfinite(mine).all()

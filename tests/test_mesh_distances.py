@@ -9,7 +9,7 @@ import torch
 
 from torchcap.distances import to_local_rows
 from torchcap.mesh_body import MeshDummy
-from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, face_table, field_sq_distance,
+from torchcap.mesh_distances import (_nearest_node, closest_on_faces, face_sq_distance, face_table, field_sq_distance,
                                      field_sq_distance_all, nearest_field_segment, nearest_patch_face,
                                      patch_distances_reference, patch_sq_distance, point_triangle,
                                      posed_face_sq_distance)
@@ -210,6 +210,37 @@ def test_lattice_holds_exact_node_distances(dummy):
         assert torch.allclose(sq, ref, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_nearest_node_is_the_nearest_lattice_node(dummy, dtype):
+    """Against every node of the lattice: the nearest one to the point (beyond the lattice: to its projection
+    onto the lattice's box), and its flat index decodes to its position."""
+    fields = dummy.fields
+    gen = torch.Generator().manual_seed(6)
+    h = fields.spacing
+    for j in (0, 4, 11):
+        shape = fields.shape[j]
+        top = fields.origin[j] + h * (shape - 1)
+        lo, span = fields.origin[j] - 0.05, (top - fields.origin[j]) + 0.1  # some points beyond the lattice
+        local = (lo + span * torch.rand(300, 3, generator=gen, dtype=torch.float64)).to(dtype)
+        flat, position = _nearest_node(fields, local, torch.full((300,), j))
+        assert position.dtype == dtype
+        grid = torch.stack(torch.meshgrid(*[torch.arange(int(n)) for n in shape], indexing="ij"), -1).reshape(-1, 3)
+        nodes = fields.origin[j] + h * grid.to(torch.float64)  # (N, 3) in flat order
+        box = torch.maximum(torch.minimum(local.double(), top), fields.origin[j])
+        brute = torch.cdist(box, nodes).argmin(-1)
+        assert torch.equal(flat - fields.offset[j], brute)
+        assert torch.equal(position, nodes[brute].to(dtype))
+
+
+def test_node_face_is_each_nodes_nearest_candidate(dummy):
+    fields = dummy.fields
+    gen = torch.Generator().manual_seed(7)
+    for n in torch.randint(0, len(fields.cand_start) - 1, (400,), generator=gen).tolist():
+        lo, hi = int(fields.cand_start[n]), int(fields.cand_start[n + 1])
+        dist = fields.cand_dist[lo:hi].float()
+        assert int(fields.node_face[n]) == int(fields.cand[lo + int(dist.argmin())])  # argmin: the first least
+
+
 def test_outside_flag_matches_inside_test(dummy):
     """Points pushed off the rest surface along vertex normals are outside, pushed in are inside."""
     mesh = dummy.rest_mesh
@@ -257,4 +288,4 @@ def test_kernel_benchmark_runs():
     from torchcap.bench import bench_kernels
 
     table = bench_kernels(repeats=1, points=300)
-    assert table.count("\n| ") == 6 and "nan" not in table  # header, rule and four kernels
+    assert table.count("\n| ") == 7 and "nan" not in table  # header, rule and five kernels

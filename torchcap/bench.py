@@ -194,6 +194,13 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
         r, t = rot.clone().requires_grad_(True), origin.clone().requires_grad_(True)
         posed_face_sq_distance(world, r, t, flat, cols)[0].sum().backward()
 
+    def kinematics(forward):
+        def run():
+            p = pose.float().requires_grad_(True)
+            out = forward(p)
+            (out.joints.sum() + out.rotations.sum()).backward()
+        return run
+
     homog = torch.cat([world, torch.ones(n, 1)], -1).reshape(rows, n // rows, 4)
     slots = torch.arange(n)
     every = to_local_rows(world, row, sk)  # (P, 15, 3)
@@ -205,10 +212,13 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
          lambda: to_local_padded(homog, slots, sk)),
         ("nearest segment by the lattices", lambda: field_sq_distance_all(body.fields, every).argmin(-1),
          lambda: nearest_field_segment(body.fields, every)),
+        (f"forward kinematics of {rows} postures, forward and backward", kinematics(body.forward_autograd),
+         kinematics(body.forward)),
     ]
     lines = [f"{n} points, float32. The obvious versions: the reference point-triangle kernel (`point_triangle`); "
              "autograd through the points moved into their frames; one gathered matrix per point (`to_local_rows`); "
-             "`field_sq_distance_all` then `argmin`.", "",
+             "`field_sq_distance_all` then `argmin`; autograd through the forward kinematics (ours runs the same "
+             "operations, bit for bit, without building the graph).", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
     for name, slow, fast in pairs:
         slow(), fast()

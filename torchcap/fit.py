@@ -624,7 +624,8 @@ def _adam(body, objective, start, active, lr, cap, config):
     dt = config.dtype
     params = start.clone().requires_grad_(True)
     opt = torch.optim.Adam([params], lr=lr, eps=config.adam_eps)
-    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=config.lr_decay)
+    # (a constant step needs no scheduler: it would multiply the step by exactly 1 at every step)
+    schedule = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=config.lr_decay) if config.lr_decay != 1 else None
     lower, upper = body.lower_limits.to(dt), body.upper_limits.to(dt)
     rows = params.shape[0]
     active = active.clone()
@@ -644,9 +645,13 @@ def _adam(body, objective, start, active, lr, cap, config):
             else:  # from the objective that ran last, so its per-centre state (the mesh's triangles) carries on
                 running = running.subset(torch.searchsorted(evaluated, idx))
             evaluated = idx
-        loss = running(params[idx])  # (R,)
-        current = torch.full((rows,), float("inf"), dtype=dt)
-        current[idx] = loss.detach()
+        everyone = len(idx) == rows
+        loss = running(params if everyone else params[idx])  # (R,)
+        if everyone:
+            current = loss.detach()
+        else:
+            current = torch.full((rows,), float("inf"), dtype=dt)
+            current[idx] = loss.detach()
         lower_than_best = active & (current < best)
         best_params = torch.where(lower_than_best[:, None], params.detach(), best_params)
         significant = current < best * (1 - config.rel_tol)
@@ -655,9 +660,10 @@ def _adam(body, objective, start, active, lr, cap, config):
         active &= stall < config.patience
         if not bool(active.any()):
             break
-        (loss * active[idx]).sum().backward()
+        (loss * (active if everyone else active[idx])).sum().backward()
         opt.step()
-        schedule.step()
+        if schedule is not None:
+            schedule.step()
         with torch.no_grad():
             clamped = torch.maximum(torch.minimum(params, upper), lower)
             params.copy_(torch.where(active[:, None], clamped, best_params))

@@ -124,6 +124,10 @@ def _kinematic_tables():
 
 
 _AXIS_K, _AXIS_K2, _AXIS_SLOT, _PARENTS, _LEVELS, _LEVEL_PARENTS, _PLACE = _kinematic_tables()
+_LEVEL_SIZES = [len(level) for level in _LEVELS]
+#: each level's segments' parents as positions in the level above (all of a segment's children are one level down)
+_LEVEL_UP = [None] + [parents - sum(_LEVEL_SIZES[:n - 1]) for n, parents in enumerate(_LEVEL_PARENTS) if n]
+_LEVEL_ORDER = torch.cat(_LEVELS)  # the segments level by level
 
 
 def parameter_names() -> list[str]:
@@ -151,6 +155,94 @@ class MeshSkeleton:
     def frames(self) -> torch.Tensor:
         """``(B, 15, 3, 3)`` segment frames: local coordinates ``R^T (x - joint)`` are rest position minus rest joint."""
         return self.rotations
+
+
+def _kinematics(poses: torch.Tensor, offsets: torch.Tensor, arms: torch.Tensor):
+    """Forward kinematics of ``(B, 32)`` postures (:meth:`MeshDummy.forward`): joints ``(B, 15, 3)``, rotations
+    ``(B, 15, 3, 3)`` and axis ends ``(B, 15, 3)`` in segment order, and the intermediate values the gradient
+    needs. ``offsets`` ``(15, 3)``: each joint's rest position from its parent's; ``arms`` ``(15, 3)``: each
+    axis end's from its joint."""
+    dtype = poses.dtype
+    b = poses.shape[0]
+    k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)  # (30, 3, 3), the last zero
+    angles = torch.cat([poses[:, 3:], poses.new_zeros(b, 1)], 1)  # (B, 30)
+    sin, cos = torch.sin(angles), torch.cos(angles)
+    joint_rot = torch.eye(3, dtype=dtype) + sin[..., None, None] * k + (1 - cos)[..., None, None] * k2
+    axes = [joint_rot.index_select(1, _AXIS_SLOT[slot]) for slot in range(3)]  # each segment's 1st, 2nd, 3rd
+    first_two = axes[0] @ axes[1]
+    local = first_two @ axes[2]  # (B, 15, 3, 3)
+    rot, pos, parent_rots, locals_ = [local[:, :1]], [poses[:, None, 0:3]], [], []  # level by level
+    for level, parents in zip(_LEVELS[1:], _LEVEL_PARENTS[1:]):
+        parent_rot = torch.cat(rot, 1).index_select(1, parents)  # (B, L, 3, 3)
+        parent_pos = torch.cat(pos, 1).index_select(1, parents)
+        own = local.index_select(1, level)
+        rot.append(parent_rot @ own)
+        pos.append(parent_pos + (parent_rot @ offsets[level][None, :, :, None])[..., 0])
+        parent_rots.append(parent_rot)
+        locals_.append(own)
+    rotations = torch.cat(rot, 1).index_select(1, _PLACE)  # (B, 15, 3, 3) in segment order
+    joints = torch.cat(pos, 1).index_select(1, _PLACE)  # (B, 15, 3)
+    ends = joints + (rotations @ arms[None, :, :, None])[..., 0]
+    return joints, rotations, ends, (sin, cos, axes, first_two, parent_rots, locals_)
+
+
+def _bmm_grads(a: torch.Tensor, b: torch.Tensor, grad: torch.Tensor):
+    """The gradients of ``a @ b`` (``(..., 3, 3)`` each, equal shapes) as autograd computes them: through
+    ``bmm`` of the flattened batches, ``grad b^T`` and ``a^T grad``."""
+    shape = a.shape
+    a, b, grad = a.reshape(-1, 3, 3), b.reshape(-1, 3, 3), grad.reshape(-1, 3, 3)
+    return grad.bmm(b.transpose(1, 2)).view(shape), a.transpose(1, 2).bmm(grad).view(shape)
+
+
+class _Kinematics(torch.autograd.Function):
+    """:func:`_kinematics` with its gradient written out, operation by operation as autograd would run it on
+    :func:`_kinematics` (the test compares the two bit for bit); only ``poses`` gets a gradient."""
+
+    @staticmethod
+    def forward(ctx, poses, offsets, arms):
+        joints, rotations, ends, saved = _kinematics(poses, offsets, arms)
+        sin, cos, axes, first_two, parent_rots, locals_ = saved
+        level_offsets = [offsets[level] for level in _LEVELS[1:]]
+        ctx.save_for_backward(sin, cos, *axes, first_two, arms, *parent_rots, *locals_, *level_offsets)
+        return joints, rotations, ends
+
+    @staticmethod
+    def backward(ctx, g_joints, g_rotations, g_ends):
+        sin, cos, a0, a1, a2, first_two, arms, *rest = ctx.saved_tensors
+        depth = len(_LEVELS) - 1
+        parent_rots, locals_, level_offsets = rest[:depth], rest[depth:2 * depth], rest[2 * depth:]
+        b, dtype = sin.shape[0], sin.dtype
+        if g_joints is None:
+            g_joints = torch.zeros(b, N_SEGMENTS, 3, dtype=dtype)
+        if g_rotations is None:
+            g_rotations = torch.zeros(b, N_SEGMENTS, 3, 3, dtype=dtype)
+        if g_ends is not None:  # ends = joints + R arms
+            g_joints = g_joints + g_ends
+            g_rotations = g_rotations + g_ends[..., :, None] * arms[None, :, None, :]
+        # back to level order (the outputs were a permutation of the levels' concatenation)
+        g_rot = list(g_rotations.index_select(1, _LEVEL_ORDER).split(_LEVEL_SIZES, 1))
+        g_pos = list(g_joints.index_select(1, _LEVEL_ORDER).split(_LEVEL_SIZES, 1))
+        g_local = [None] * (depth + 1)  # level by level
+        for n in range(depth, 0, -1):  # deepest level first: a level's gradients are complete before use
+            from_rot, g_local[n] = _bmm_grads(parent_rots[n - 1], locals_[n - 1], g_rot[n])
+            from_pos = g_pos[n][..., :, None] * level_offsets[n - 1][None, :, None, :]
+            # (autograd also adds the zero gradients of the concatenation's other levels: adding 0 changes nothing)
+            up, size = _LEVEL_UP[n], _LEVEL_SIZES[n - 1]
+            g_rot[n - 1] = g_rot[n - 1] + torch.zeros(b, size, 3, 3, dtype=dtype).index_add_(1, up, from_rot + from_pos)
+            g_pos[n - 1] = g_pos[n - 1] + torch.zeros(b, size, 3, dtype=dtype).index_add_(1, up, g_pos[n])
+        g_local[0] = g_rot[0]
+        g_local = torch.cat(g_local, 1).index_select(1, _PLACE)  # (B, 15, 3, 3) in segment order
+        g_first_two, g_a2 = _bmm_grads(first_two, a2, g_local)
+        g_a0, g_a1 = _bmm_grads(a0, a1, g_first_two)
+        g_joint_rot = torch.zeros(b, _AXIS_K.shape[0], 3, 3, dtype=dtype)  # every real axis is used once
+        for slot, g_axis in enumerate((g_a0, g_a1, g_a2)):
+            g_joint_rot.index_add_(1, _AXIS_SLOT[slot], g_axis)
+        k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)
+        g_sin = (g_joint_rot * k).sum_to_size(b, k.shape[0], 1, 1)[..., 0, 0]
+        g_cos = -(g_joint_rot * k2).sum_to_size(b, k.shape[0], 1, 1)[..., 0, 0]
+        g_angles = g_sin * cos + g_cos * -sin
+        g_poses = torch.cat([g_pos[0][:, 0], g_angles[:, :-1]], 1)
+        return g_poses, None, None
 
 
 class MeshDummy:
@@ -192,28 +284,20 @@ class MeshDummy:
         All 29 joint rotations are built at once (``I + sin(a) K + (1 - cos(a)) K^2`` about fixed axes, and an
         identity for a segment's missing axes), multiplied into each segment's local rotation, then composed
         down the tree one depth level at a time (see :func:`forward_reference` for the segment-by-segment
-        version); every step is one batched operation, which keeps the autograd graph small.
+        version). Its gradient is written out (:class:`_Kinematics`): the same operations autograd would run
+        on :meth:`forward_autograd`, with the same values, without building its graph at every step.
         """
-        dtype = poses.dtype
-        b = poses.shape[0]
-        k, k2 = _AXIS_K.to(dtype), _AXIS_K2.to(dtype)  # (30, 3, 3), the last zero
-        angles = torch.cat([poses[:, 3:], poses.new_zeros(b, 1)], 1)  # (B, 30)
-        eye = torch.eye(3, dtype=dtype)
-        joint_rot = eye + torch.sin(angles)[..., None, None] * k + (1 - torch.cos(angles))[..., None, None] * k2
-        local = joint_rot.index_select(1, _AXIS_SLOT[0])  # the segments' first, second and third axes
-        for slot in (1, 2):
-            local = local @ joint_rot.index_select(1, _AXIS_SLOT[slot])
-        joints_rest = self.rest_joints.to(dtype)
+        joints_rest = self.rest_joints.to(poses.dtype)
         offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]  # (15, 3), unused for the root
-        rot, pos = [local[:, :1]], [poses[:, None, 0:3]]  # level by level, (B, L, 3, 3) and (B, L, 3)
-        for level, parents in zip(_LEVELS[1:], _LEVEL_PARENTS[1:]):
-            parent_rot = torch.cat(rot, 1).index_select(1, parents)  # (B, L, 3, 3)
-            parent_pos = torch.cat(pos, 1).index_select(1, parents)
-            rot.append(parent_rot @ local.index_select(1, level))
-            pos.append(parent_pos + (parent_rot @ offsets[level][None, :, :, None])[..., 0])
-        rotations = torch.cat(rot, 1).index_select(1, _PLACE)  # (B, 15, 3, 3) in segment order
-        joints = torch.cat(pos, 1).index_select(1, _PLACE)  # (B, 15, 3)
-        ends = joints + (rotations @ (self.rest_ends.to(dtype) - joints_rest)[None, :, :, None])[..., 0]
+        arms = self.rest_ends.to(poses.dtype) - joints_rest  # (15, 3)
+        joints, rotations, ends = _Kinematics.apply(poses, offsets, arms)
+        return MeshSkeleton(joints, rotations, ends)
+
+    def forward_autograd(self, poses: torch.Tensor) -> MeshSkeleton:
+        """:meth:`forward` differentiated by autograd (the reference for its written-out gradient)."""
+        joints_rest = self.rest_joints.to(poses.dtype)
+        offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]
+        joints, rotations, ends, _ = _kinematics(poses, offsets, self.rest_ends.to(poses.dtype) - joints_rest)
         return MeshSkeleton(joints, rotations, ends)
 
     def forward_reference(self, poses: torch.Tensor) -> MeshSkeleton:

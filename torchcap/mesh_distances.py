@@ -120,6 +120,20 @@ class PatchFields:
             cache[dtype] = out
         return cache[dtype]
 
+    @property
+    def node_face(self) -> torch.Tensor:
+        """``(N,)`` long: each node's candidate nearest to it (the first of its smallest ``cand_dist``), a face of
+        its segment's patch; cached."""
+        if "_node_face" not in self.__dict__:
+            node = torch.repeat_interleave(torch.arange(len(self.cand_start) - 1), self.cand_start.diff())
+            dist = self.cand_dist.float()
+            least = torch.full((len(self.cand_start) - 1,), float("inf")).scatter_reduce(0, node, dist, "amin")
+            slot = (dist == least.index_select(0, node)).nonzero()[:, 0]
+            first = torch.full_like(node[:len(least)], len(node)).scatter_reduce(0, node.index_select(0, slot), slot,
+                                                                                 "amin")
+            self.__dict__["_node_face"] = self.cand.index_select(0, first).long()
+        return self.__dict__["_node_face"]
+
     @classmethod
     def from_tensors(cls, t: dict) -> "PatchFields":
         return cls(t["origin"], t["shape"], float(t["spacing"]), t["offset"], t["sq"], t["cand_start"], t["cand"],
@@ -194,8 +208,8 @@ def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: 
 
 def _cell(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
     """Lattice cell of local points ``(*, 3)`` of segments ``seg`` ``(*)``: flat index of its first node,
-    the interpolation weights ``(*, 3)`` in it, the lattice strides ``(*, 3)``, the flat index of the
-    node nearest to the point, and the distance ``(*)`` from the point to the lattice box (0 inside)."""
+    the interpolation weights ``(*, 3)`` in it, the lattice strides ``(*, 3)``, and the distance ``(*)`` from
+    the point to the lattice box (0 inside)."""
     h = fields.spacing
     origin = fields.origin.to(local.dtype)[seg]
     shape = fields.shape[seg]
@@ -207,8 +221,20 @@ def _cell(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
     frac = (g - base.to(g.dtype)).clamp(0.0, 1.0)
     strides = torch.stack([shape[..., 1] * shape[..., 2], shape[..., 2], torch.ones_like(shape[..., 2])], -1)
     first = fields.offset[seg] + (base * strides).sum(-1)
-    nearest = fields.offset[seg] + (torch.minimum(g.round().long(), shape - 1) * strides).sum(-1)
-    return first, frac, strides, nearest, outside
+    return first, frac, strides, outside
+
+
+def _nearest_node(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
+    """The node of its segment's lattice nearest to each local point ``(P, 3)`` of segments ``seg`` ``(P,)``
+    (beyond the lattice: nearest to the point's projection onto the lattice's box): its flat index ``(P,)`` and
+    its local position ``(P, 3)`` in the points' dtype."""
+    origin = fields.origin.to(local.dtype)[seg]
+    shape = fields.shape[seg]
+    top = origin + fields.spacing * (shape - 1).to(local.dtype)
+    g = (torch.maximum(torch.minimum(local, top), origin) - origin) / fields.spacing
+    ijk = torch.minimum(g.round().long(), shape - 1)  # (P, 3)
+    flat = fields.offset[seg] + ijk[:, 0] * (shape[:, 1] * shape[:, 2]) + ijk[:, 1] * shape[:, 2] + ijk[:, 2]
+    return flat, (fields.origin[seg] + fields.spacing * ijk.to(fields.origin.dtype)).to(local.dtype)
 
 
 _CORNERS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], dtype=torch.long)  # (8, 3)
@@ -217,7 +243,7 @@ _CORNERS = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 
 def field_sq_distance(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
     """Interpolated squared distance ``(*)`` of local points ``(*, 3)`` to the patches of segments ``seg`` ``(*)``
     (no gradient; beyond a lattice the distance to it is added to the boundary value's root)."""
-    first, frac, strides, _, outside = _cell(fields, local, seg)
+    first, frac, strides, outside = _cell(fields, local, seg)
     idx = first[..., None] + (_CORNERS * strides[..., None, :]).sum(-1)  # (*, 8)
     w = torch.where(_CORNERS.bool(), frac[..., None, :], 1 - frac[..., None, :]).prod(-1)  # (*, 8)
     sq = (fields.values(local.dtype)[idx] * w).sum(-1)
@@ -251,8 +277,8 @@ def nearest_field_segment(fields: PatchFields, local: torch.Tensor) -> torch.Ten
     dt = local.dtype
     vol, scale, shift, top, metres = _sampling(fields, dt)
     g = torch.addcmul(shift, local.transpose(0, 1), scale)  # (J, P, 3) grid coordinates
-    clamped = torch.maximum(torch.minimum(g, top), -torch.ones_like(top))
-    outside = ((g - clamped).square() @ metres.square()).sqrt()  # (J, P) beyond the lattice, metres
+    clamped = torch.clamp(g, min=-torch.ones_like(top), max=top)
+    outside = ((g - clamped).square_() @ metres.square()).sqrt_()  # (J, P) beyond the lattice, metres
     sq = torch.nn.functional.grid_sample(vol, clamped[:, None, None], mode="bilinear", padding_mode="border",
                                          align_corners=True)[:, 0, 0, 0]  # (J, P)
     return (sq.clamp_min(0).sqrt() + outside).min(0).indices  # (several times faster than argmin(0) here)
@@ -367,8 +393,11 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
     Only the candidates of the point's nearest node ``n`` that can be nearest are tested: a face ``f`` at
     distance ``d(n, f)`` from the node is at least ``d(n, f) - |p - n|`` from the point, so it is skipped when
     that exceeds an upper bound ``u`` of the point's distance to the patch, ``d(n, f) > u + |p - n|``. The bound
-    is ``d(n) + |p - n|`` (``d(n)`` the node's distance), or the point's distance to a ``hint`` face of the
-    same patch when that is smaller (its previous nearest face: then about a third of the candidates are tested).
+    is ``d(n) + |p - n|`` (``d(n)`` the node's distance), or the point's distance to one face of the patch when
+    that is smaller: its ``hint`` (its previous nearest face: then about a third of the candidates are tested), or
+    without one the node's own nearest face (:attr:`PatchFields.node_face`; searches without hints, recorded from
+    a fit of the walk, took 10.5 instead of 16.7 ms on one thread). The bound only drops faces that cannot be
+    nearest, so the result is the same with any hint (ties go to the node's first candidate either way).
 
     Args:
         local: ``(P, 3)`` the points in their segment's rest frame.
@@ -378,19 +407,22 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
     """
     with torch.no_grad():
         n_points = local.shape[0]
-        _, _, _, node, _ = _cell(fields, local, seg)
+        node, position = _nearest_node(fields, local, seg)
         cols = table.to(local.dtype)
         p = local.T.contiguous()  # (3, P)
-        reach = (local - _node_position(fields, node, seg).to(local.dtype)).norm(dim=-1)  # |p - n|
+        reach = (local - position).norm(dim=-1)  # |p - n|
         bound = fields.values(local.dtype).index_select(0, node).clamp_min(0).sqrt() + reach
+        # a point's previous face, or else its node's nearest face, bounds its distance
+        guess = fields.node_face.index_select(0, node)
         if hint is not None and len(hint):
-            d_hint, _ = closest_on_faces(p, cols.index_select(1, hint.clamp_min(0)))
-            bound = torch.where(hint >= 0, torch.minimum(bound, d_hint.sqrt()), bound)
+            guess = torch.where(hint >= 0, hint, guess)
+        d_hint, _ = closest_on_faces(p, cols.index_select(1, guess))
+        bound = torch.minimum(bound, d_hint.sqrt())
         start = fields.cand_start.index_select(0, node)
         count = fields.cand_start.index_select(0, node + 1) - start
         point = torch.repeat_interleave(torch.arange(n_points), count)  # (Q,) pair -> point
         shift = start - (torch.cumsum(count, 0) - count)  # slot = shift[point] + pair index
-        slot = torch.arange(point.shape[0]) + shift.index_select(0, point)  # (Q,) index into cand
+        slot = torch.repeat_interleave(shift, count).add_(torch.arange(point.shape[0]))  # (Q,) index into cand
         limit = bound + reach + 1e-6  # the slack covers rounding (and float16's below 6e-5 m)
         keep = (fields.cand_dist.index_select(0, slot).to(local.dtype) <= limit.index_select(0, point)).nonzero()[:, 0]
         point = point.index_select(0, keep)
@@ -401,15 +433,6 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
         pick = torch.full((n_points,), point.shape[0], dtype=torch.long).scatter_reduce(
             0, point.index_select(0, hit), hit, "amin")
         return face.index_select(0, pick)
-
-
-def _node_position(fields: PatchFields, node: torch.Tensor, seg: torch.Tensor) -> torch.Tensor:
-    """``(P, 3)`` local position of flat node indices ``node`` of segments ``seg``."""
-    shape = fields.shape[seg]
-    rest = node - fields.offset[seg]
-    yz = shape[:, 1] * shape[:, 2]
-    ijk = torch.stack([rest // yz, (rest % yz) // shape[:, 2], rest % shape[:, 2]], -1)
-    return fields.origin[seg] + fields.spacing * ijk.to(fields.origin.dtype)
 
 
 def face_sq_distance(local: torch.Tensor, table: torch.Tensor, face: torch.Tensor):
