@@ -188,3 +188,11 @@ def test_written_out_kinematics_gradient_equals_autograds_bit_for_bit(dummy, dty
             assert torch.equal(mine, autograd)
             assert torch.allclose(mine, reference, rtol=0, atol=1e-12 if dtype == torch.float64 else 1e-4)
             assert torch.isfinite(mine).all()
+
+
+def test_written_out_gradients_refuse_a_second_derivative(dummy):
+    """Their backward runs on saved values, so a second derivative through it would be wrong: it raises."""
+    pose = dummy.standing_pose()[None].clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad((dummy(pose).joints ** 2).sum(), pose, create_graph=True)
+    with pytest.raises(RuntimeError, match="once_differentiable"):
+        grad.sum().backward()

@@ -38,6 +38,7 @@ from functools import cached_property
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from torchcap.rotations import axis_rotation
 
@@ -207,6 +208,7 @@ class _Kinematics(torch.autograd.Function):
         return joints, rotations, ends
 
     @staticmethod
+    @once_differentiable  # (its operations run on saved values: a second derivative would be wrong)
     def backward(ctx, g_joints, g_rotations, g_ends):
         sin, cos, a0, a1, a2, first_two, arms, *rest = ctx.saved_tensors
         depth = len(_LEVELS) - 1

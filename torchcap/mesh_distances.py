@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from torch.autograd.function import once_differentiable
 
 DTYPE = torch.float64
 
@@ -464,6 +465,7 @@ class _PosedFaceSqDistance(torch.autograd.Function):
         return (e * e).sum(0), outside
 
     @staticmethod
+    @once_differentiable  # (its operations run on saved values: a second derivative would be wrong)
     def backward(ctx, grad, _):
         rotations, joints, points, index, e = ctx.saved_tensors
         a = 2 * grad[:, None] * e.T  # (P, 3) dL/dlocal of every point
