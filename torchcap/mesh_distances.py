@@ -423,7 +423,7 @@ def nearest_patch_face(fields: PatchFields, local: torch.Tensor, seg: torch.Tens
         count = fields.cand_start.index_select(0, node + 1) - start
         point = torch.repeat_interleave(torch.arange(n_points), count)  # (Q,) pair -> point
         shift = start - (torch.cumsum(count, 0) - count)  # slot = shift[point] + pair index
-        slot = torch.repeat_interleave(shift, count).add_(torch.arange(point.shape[0]))  # (Q,) index into cand
+        slot = torch.arange(point.shape[0]) + shift.index_select(0, point)  # (Q,) index into cand
         limit = bound + reach + 1e-6  # the slack covers rounding (and float16's below 6e-5 m)
         keep = (fields.cand_dist.index_select(0, slot).to(local.dtype) <= limit.index_select(0, point)).nonzero()[:, 0]
         point = point.index_select(0, keep)
