@@ -289,18 +289,19 @@ class MeshDummy:
         version). Its gradient is written out (:class:`_Kinematics`): the same operations autograd would run
         on :meth:`forward_autograd`, with the same values, without building its graph at every step.
         """
-        joints_rest = self.rest_joints.to(poses.dtype)
-        offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]  # (15, 3), unused for the root
-        arms = self.rest_ends.to(poses.dtype) - joints_rest  # (15, 3)
-        joints, rotations, ends = _Kinematics.apply(poses, offsets, arms)
+        joints, rotations, ends = _Kinematics.apply(poses, *self._rest_offsets(poses.dtype))
         return MeshSkeleton(joints, rotations, ends)
 
     def forward_autograd(self, poses: torch.Tensor) -> MeshSkeleton:
         """:meth:`forward` differentiated by autograd (the reference for its written-out gradient)."""
-        joints_rest = self.rest_joints.to(poses.dtype)
-        offsets = joints_rest - joints_rest[_PARENTS.clamp_min(0)]
-        joints, rotations, ends, _ = _kinematics(poses, offsets, self.rest_ends.to(poses.dtype) - joints_rest)
+        joints, rotations, ends, _ = _kinematics(poses, *self._rest_offsets(poses.dtype))
         return MeshSkeleton(joints, rotations, ends)
+
+    def _rest_offsets(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(15, 3)`` each joint's rest position from its parent's (unused for the root), and ``(15, 3)`` each
+        axis end's from its joint."""
+        joints_rest = self.rest_joints.to(dtype)
+        return joints_rest - joints_rest[_PARENTS.clamp_min(0)], self.rest_ends.to(dtype) - joints_rest
 
     def forward_reference(self, poses: torch.Tensor) -> MeshSkeleton:
         """Forward kinematics segment by segment, one axis rotation at a time (the slow, obvious version)."""

@@ -207,17 +207,22 @@ def _near_triangles(nodes: torch.Tensor, tri: torch.Tensor, band: float, chunk: 
     return sq_out, torch.cat(counts), torch.cat(near), torch.cat(dist)
 
 
+def _lattice_coords(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
+    """Local points ``(*, 3)`` of segments ``seg`` ``(*)`` projected onto their lattice's box: in node units from
+    its first node ``(*, 3)``, in metres ``(*, 3)``, and the lattices' shapes ``(*, 3)``."""
+    origin = fields.origin.to(local.dtype)[seg]
+    shape = fields.shape[seg]
+    top = origin + fields.spacing * (shape - 1).to(local.dtype)
+    clamped = torch.maximum(torch.minimum(local, top), origin)
+    return (clamped - origin) / fields.spacing, clamped, shape
+
+
 def _cell(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
     """Lattice cell of local points ``(*, 3)`` of segments ``seg`` ``(*)``: flat index of its first node,
     the interpolation weights ``(*, 3)`` in it, the lattice strides ``(*, 3)``, and the distance ``(*)`` from
     the point to the lattice box (0 inside)."""
-    h = fields.spacing
-    origin = fields.origin.to(local.dtype)[seg]
-    shape = fields.shape[seg]
-    top = origin + h * (shape - 1).to(local.dtype)
-    clamped = torch.maximum(torch.minimum(local, top), origin)
+    g, clamped, shape = _lattice_coords(fields, local, seg)
     outside = (local - clamped).norm(dim=-1)
-    g = (clamped - origin) / h
     base = torch.minimum(g.floor().long(), shape - 2).clamp_min(0)
     frac = (g - base.to(g.dtype)).clamp(0.0, 1.0)
     strides = torch.stack([shape[..., 1] * shape[..., 2], shape[..., 2], torch.ones_like(shape[..., 2])], -1)
@@ -229,10 +234,7 @@ def _nearest_node(fields: PatchFields, local: torch.Tensor, seg: torch.Tensor):
     """The node of its segment's lattice nearest to each local point ``(P, 3)`` of segments ``seg`` ``(P,)``
     (beyond the lattice: nearest to the point's projection onto the lattice's box): its flat index ``(P,)`` and
     its local position ``(P, 3)`` in the points' dtype."""
-    origin = fields.origin.to(local.dtype)[seg]
-    shape = fields.shape[seg]
-    top = origin + fields.spacing * (shape - 1).to(local.dtype)
-    g = (torch.maximum(torch.minimum(local, top), origin) - origin) / fields.spacing
+    g, _, shape = _lattice_coords(fields, local, seg)
     ijk = torch.minimum(g.round().long(), shape - 1)  # (P, 3)
     flat = fields.offset[seg] + ijk[:, 0] * (shape[:, 1] * shape[:, 2]) + ijk[:, 1] * shape[:, 2] + ijk[:, 2]
     return flat, (fields.origin[seg] + fields.spacing * ijk.to(fields.origin.dtype)).to(local.dtype)
