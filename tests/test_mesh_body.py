@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.mesh_body import HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, MeshDummy
+from torchcap.mesh_body import (HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, SHIPPED_SAMPLES, MeshDummy, _bind_vertices,
+                                _sample_patches, load_surface, write_surface)
 from torchcap.rotations import axis_rotation
 
 
@@ -72,6 +73,58 @@ def test_rest_surface_is_closed_and_1_80_m_tall(dummy):
     assert torch.allclose(dummy.vertices(dummy.standing_pose()[None])[0], dummy.rest_vertices, atol=1e-12)
 
 
+def _installed(name):
+    import importlib.metadata
+
+    return importlib.metadata.version(name)
+
+
+def test_shipped_surface_is_the_union_of_the_solids(dummy):
+    """The dummy's surface is the shipped one; it is the solids' union: exactly, with the manifold3d that made it,
+    and with the same volume (to 0.2 %) with any other; its bindings are recomputed from the solids."""
+    shipped = load_surface()
+    assert torch.equal(dummy.rest_vertices, shipped["vertices"]) and torch.equal(dummy.faces, shipped["faces"])
+    fresh = dummy._union()
+    if _installed("manifold3d") == shipped["manifold3d"]:
+        assert torch.equal(torch.tensor(np.asarray(fresh.vertices)), shipped["vertices"])
+        assert torch.equal(torch.tensor(np.asarray(fresh.faces)), shipped["faces"])
+    assert fresh.is_watertight and dummy.rest_mesh.is_watertight
+    assert abs(fresh.volume / dummy.rest_mesh.volume - 1) < 2e-3
+    assert torch.equal(_bind_vertices(shipped["vertices"].numpy(), dummy.solids), shipped["vertex_segments"])
+
+
+def test_shipped_patch_samples_lie_on_their_patches(dummy):
+    from torchcap.mesh_distances import face_segments, point_triangle
+
+    fseg = face_segments(dummy.faces, dummy.vertex_segments)
+    for n in SHIPPED_SAMPLES:
+        samples = load_surface()[f"samples_{n}"]
+        assert samples.shape == (15, n, 3) and torch.equal(dummy.surface_samples(n), samples)
+        if _installed("trimesh") == load_surface()["trimesh"]:
+            assert torch.equal(_sample_patches(dummy, n), samples)
+        for j in range(15):  # every sample on a triangle of its own patch (the reference point-triangle distance)
+            tri = (dummy.rest_vertices - dummy.rest_joints[j])[dummy.faces[fseg == j]]  # (F, 3, 3)
+            d2, _ = point_triangle(samples[j][:, None], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
+            assert d2.min(1).values.max() < 1e-18
+
+
+def test_write_surface_round_trips(tmp_path, monkeypatch):
+    """write_surface writes what load_surface reads; from the shipped surface (the union, tested above, is faked
+    here to keep this fast) it writes the shipped file's samples, with the trimesh that made them."""
+    shipped = load_surface()
+    surface = {k: shipped[k] for k in ("vertices", "faces", "vertex_segments")}
+    monkeypatch.setattr(MeshDummy, "build_surface", lambda self: surface)
+    written = write_surface(tmp_path / "surface.npz")
+    back = load_surface(tmp_path / "surface.npz")
+    keys = ("vertices", "faces", "vertex_segments", *(f"samples_{n}" for n in SHIPPED_SAMPLES))
+    for key in keys:
+        assert torch.equal(back[key], written[key]), key
+    assert back["manifold3d"] == _installed("manifold3d") and back["trimesh"] == _installed("trimesh")
+    if _installed("trimesh") == shipped["trimesh"]:
+        for key in keys:
+            assert torch.equal(back[key], shipped[key]), key
+
+
 def test_skinning_is_rigid_per_segment(dummy):
     gen = torch.Generator().manual_seed(4)
     posed = dummy.vertices(random_poses(gen, 2, dummy, spread=1.0))
@@ -91,13 +144,14 @@ def test_vertex_gradients_finite_at_zero_angles(dummy):
     assert torch.autograd.gradcheck(lambda p: dummy.vertices(p)[:, ::97], (small,))
 
 
-def _inside_by_ray_parity(vertices, faces, points):
-    """Independent point-in-mesh: count crossings of a +z ray with the triangles (numpy, one point batch)."""
+def _inside_by_ray_parity(vertices, faces, xy, z):
+    """Independent point-in-mesh: count crossings of +z rays with the triangles (numpy), for the points of
+    columns ``xy`` ``(C, 2)`` at heights ``z`` ``(Z,)``; ``(C, Z)`` booleans (one ray test per column)."""
     tri = vertices[faces]  # (F, 3, 3)
     a, b, c = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
-    inside = np.zeros(len(points), dtype=bool)
-    for i, p in enumerate(points):
-        q = p[:2] + 1e-9 * np.array([1.0, math.pi])  # off any shared edge
+    inside = np.zeros((len(xy), len(z)), dtype=bool)
+    for i, p in enumerate(xy):
+        q = p + 1e-9 * np.array([1.0, math.pi])  # off any shared edge
         d1 = (b[:, 0] - a[:, 0]) * (q[1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (q[0] - a[:, 0])
         d2 = (c[:, 0] - b[:, 0]) * (q[1] - b[:, 1]) - (c[:, 1] - b[:, 1]) * (q[0] - b[:, 0])
         d3 = (a[:, 0] - c[:, 0]) * (q[1] - c[:, 1]) - (a[:, 1] - c[:, 1]) * (q[0] - c[:, 0])
@@ -106,8 +160,8 @@ def _inside_by_ray_parity(vertices, faces, points):
             continue
         t = tri[hit]
         n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-        z = t[:, 0, 2] + (n[:, 0] * (t[:, 0, 0] - q[0]) + n[:, 1] * (t[:, 0, 1] - q[1])) / n[:, 2]
-        inside[i] = (z > p[2]).sum() % 2 == 1
+        crossings = t[:, 0, 2] + (n[:, 0] * (t[:, 0, 0] - q[0]) + n[:, 1] * (t[:, 0, 1] - q[1])) / n[:, 2]
+        inside[i] = (crossings[None, :] > z[:, None]).sum(1) % 2 == 1
     return inside
 
 
@@ -121,8 +175,9 @@ def test_volume_matches_a_lattice_count(dummy, which):
     f = dummy.faces.numpy()
     lo, hi = v.min(0), v.max(0)
     step = 0.015
-    grid = np.stack(np.meshgrid(*[np.arange(lo[k] + step / 2, hi[k], step) for k in range(3)], indexing="ij"), -1)
-    count = _inside_by_ray_parity(v, f, grid.reshape(-1, 3)).sum()
+    axes = [np.arange(lo[k] + step / 2, hi[k], step) for k in range(3)]
+    xy = np.stack(np.meshgrid(axes[0], axes[1], indexing="ij"), -1).reshape(-1, 2)
+    count = _inside_by_ray_parity(v, f, xy, axes[2]).sum()
     lattice = count * step**3
     assert abs(float(dummy.volume(pose)[0]) - lattice) / lattice < 0.02
 
@@ -149,7 +204,8 @@ def test_every_segment_axis_lies_inside_the_surface(dummy):
         sk = dummy(p)
         t = torch.linspace(0.1, 0.9, 5, dtype=torch.float64)[:, None, None]
         pts = (sk.joints[0] + t * (sk.ends[0] - sk.joints[0])).reshape(-1, 3).numpy()
-        inside = _inside_by_ray_parity(dummy.vertices(p)[0].numpy(), dummy.faces.numpy(), pts)
+        inside = np.array([_inside_by_ray_parity(dummy.vertices(p)[0].numpy(), dummy.faces.numpy(), q[None, :2],
+                                                 q[2:])[0, 0] for q in pts])
         assert inside.all(), f"{(~inside).sum()} axis points outside the surface"
 
 

@@ -22,19 +22,24 @@ from the trunk. Degrees of freedom, in parameter order (32 with the root's posit
     31     left ankle                       left foot        y                              -0.6..0.6
 
 The surface is the union of one solid per segment (capsules, ellipsoids, a box per foot)
-computed once in the rest pose with manifold3d (through trimesh): one closed, manifold
-triangle mesh. Skinning is *rigid*: every vertex is bound to the segment whose solid's mesh
-is nearest to it in the rest pose (seam vertices, on two solids, to the parent) and moves
-with that segment. The mesh therefore stays closed
+in the rest pose, computed with manifold3d (through trimesh): one closed, manifold triangle
+mesh. The union depends on manifold3d's version (3.5.5 and 4.0.0 triangulate it differently:
+3328 against 3126 triangles, and every fit moves), so it is computed once and shipped with the
+package (``torchcap/data/mesh_dummy_surface.npz``, :func:`write_surface`): the dummy is the same
+body on every machine, whatever is installed. Skinning is *rigid*: every vertex is bound to the
+segment whose solid's mesh is nearest to it in the rest pose (seam vertices, on two solids, to
+the parent) and moves with that segment. The mesh therefore stays closed
 in every posture (its topology never changes); near bent joints triangles stretch and may
 overlap, which the true volume (:meth:`MeshDummy.volume`) counts once only where they do not.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -47,6 +52,8 @@ DTYPE = torch.float64
 HEIGHT = 1.80
 #: Spacing and reach (m) of the per-segment distance lattices (:mod:`torchcap.mesh_distances`).
 FIELD_SPACING, FIELD_MARGIN = 0.015, 0.12
+#: The rest surface shipped with the package (:func:`write_surface` made it; :func:`load_surface` reads it).
+SURFACE_FILE = Path(__file__).parent / "data" / "mesh_dummy_surface.npz"
 
 
 @dataclass(frozen=True)
@@ -333,30 +340,35 @@ class MeshDummy:
     def geometry(self) -> dict:
         """The rest surface, its skinning and its patch lattices (:mod:`torchcap.mesh_distances`), as tensors.
 
-        Built once per machine and kept in the cache folder (:mod:`torchcap.cache`), keyed by the
-        source of this module and of the distance lattices and by the trimesh and manifold3d versions.
+        The surface is the shipped one (:func:`load_surface`); the lattices are built from it once per machine
+        and kept in the cache folder (:mod:`torchcap.cache`), keyed by the surface file and by the source of this
+        module and of the distance lattices.
         """
         import inspect
-
-        import manifold3d
-        import trimesh
 
         from torchcap import cache, mesh_distances
 
         key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)), inspect.getsource(mesh_distances),
-                       trimesh.__version__, getattr(manifold3d, "__version__", ""), repr(FIELD_SPACING)])
+                       hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING)])
         return cache.tensors("mesh-dummy", key, self._build_geometry)
 
     def _build_geometry(self) -> dict:
         from torchcap.mesh_distances import build_fields
 
-        mesh = self._union()
-        vertices = torch.tensor(np.asarray(mesh.vertices), dtype=DTYPE)
-        faces = torch.tensor(np.asarray(mesh.faces), dtype=torch.long)
-        segments = _bind_vertices(np.asarray(mesh.vertices), self.solids)
+        surface = load_surface()
+        vertices, faces, segments = surface["vertices"], surface["faces"], surface["vertex_segments"]
         fields = build_fields(vertices, faces, segments, self.rest_joints, spacing=FIELD_SPACING, margin=FIELD_MARGIN)
         return {"vertices": vertices, "faces": faces, "vertex_segments": segments,
                 **{f"fields.{k}": v for k, v in fields.tensors().items()}}
+
+    def build_surface(self) -> dict:
+        """The rest surface computed afresh with the installed manifold3d and trimesh: ``vertices`` ``(V, 3)``
+        (float64), ``faces`` ``(F, 3)`` and ``vertex_segments`` ``(V,)`` (long). The dummy itself uses the shipped
+        surface (:func:`load_surface`), which this made with the versions recorded in it."""
+        mesh = self._union()
+        vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+        return {"vertices": torch.tensor(vertices, dtype=DTYPE), "faces": torch.tensor(faces, dtype=torch.long),
+                "vertex_segments": _bind_vertices(vertices, self.solids)}
 
     def _union(self):
         import trimesh
@@ -456,6 +468,42 @@ class MeshDummy:
         return (a * torch.cross(b, c, dim=-1)).sum((-1, -2)) / 6.0
 
 
+def load_surface(path: str | Path = SURFACE_FILE) -> dict:
+    """The shipped rest surface (:meth:`MeshDummy.build_surface`'s keys, as tensors), the patch samples
+    ``samples_<count>`` ``(15, count, 3)`` of the counts in ``SHIPPED_SAMPLES``, and the ``manifold3d`` and
+    ``trimesh`` versions that computed them (strings)."""
+    with np.load(path, allow_pickle=False) as data:
+        out = {"vertices": torch.from_numpy(data["vertices"].astype(np.float64)),
+               "faces": torch.from_numpy(data["faces"].astype(np.int64)),
+               "vertex_segments": torch.from_numpy(data["vertex_segments"].astype(np.int64)),
+               "manifold3d": str(data["manifold3d"]), "trimesh": str(data["trimesh"])}
+        out.update({k: torch.from_numpy(data[k].astype(np.float64)) for k in data.files if k.startswith("samples_")})
+    return out
+
+
+def write_surface(path: str | Path = SURFACE_FILE) -> dict:
+    """Compute the rest surface with the installed manifold3d and trimesh (:meth:`MeshDummy.build_surface`) and
+    its patch samples (:func:`_sample_patches`, the counts in ``SHIPPED_SAMPLES``), and write them to ``path`` with
+    those versions; returns what was written. Changing the shipped file changes the dummy, and so every mesh
+    result: ``python -c "from torchcap.mesh_body import write_surface; write_surface()"`` with
+    ``manifold3d==3.5.5`` and ``trimesh==5.2.5`` remakes the shipped one bit for bit."""
+    import importlib.metadata
+
+    dummy = MeshDummy()
+    surface = dummy.build_surface()
+    dummy.__dict__["geometry"] = {**surface}  # the samples are of this surface, not of the shipped one
+    samples = {f"samples_{n}": _sample_patches(dummy, n) for n in SHIPPED_SAMPLES}
+    versions = {name: importlib.metadata.version(name) for name in ("manifold3d", "trimesh")}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as out:
+        arrays = {"vertices": surface["vertices"].numpy(), "faces": surface["faces"].numpy().astype(np.int32),
+                  "vertex_segments": surface["vertex_segments"].numpy().astype(np.int8),
+                  **{k: v.numpy() for k, v in samples.items()}, **{k: np.array(v) for k, v in versions.items()}}
+        np.savez_compressed(out, **arrays)
+    return {**surface, **samples, **versions}
+
+
 def _bind_vertices(v: np.ndarray, solids: list) -> torch.Tensor:
     """``(V,)`` the segment of each vertex: the one whose solid's mesh is nearest (ties to the parent)."""
     import trimesh
@@ -476,27 +524,36 @@ def _bind_vertices(v: np.ndarray, solids: list) -> torch.Tensor:
 
 
 _SAMPLES: dict = {}
+#: Sample counts per segment whose :func:`_patch_samples` are shipped in the surface file (the fit's default).
+SHIPPED_SAMPLES = (48,)
 
 
 def _patch_samples(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
-    """Area-even samples of every patch (cached per count): ``(15, M, 3)`` local."""
+    """Area-even samples of every patch (cached per count): ``(15, M, 3)`` local; the shipped ones for the counts
+    in ``SHIPPED_SAMPLES`` (trimesh's sampler may change between its versions), else trimesh's."""
     if per_segment not in _SAMPLES:
-        import trimesh
-
-        from torchcap.mesh_distances import face_segments
-
-        fseg = face_segments(dummy.faces, dummy.vertex_segments)
-        out = []
-        for j in range(N_SEGMENTS):
-            faces = dummy.faces[fseg == j].numpy()
-            patch = trimesh.Trimesh(dummy.rest_vertices.numpy() - dummy.rest_joints[j].numpy(), faces, process=False)
-            pts, _ = trimesh.sample.sample_surface_even(patch, per_segment * 4, seed=j)
-            if len(pts) < per_segment:
-                pts, _ = trimesh.sample.sample_surface(patch, per_segment * 4, seed=j)
-            idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
-            out.append(torch.tensor(pts[idx], dtype=DTYPE))
-        _SAMPLES[per_segment] = torch.stack(out)
+        shipped = load_surface().get(f"samples_{per_segment}")
+        _SAMPLES[per_segment] = shipped if shipped is not None else _sample_patches(dummy, per_segment)
     return _SAMPLES[per_segment]
+
+
+def _sample_patches(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
+    """:func:`_patch_samples` computed with trimesh's even sampler (seeded per segment)."""
+    import trimesh
+
+    from torchcap.mesh_distances import face_segments
+
+    fseg = face_segments(dummy.faces, dummy.vertex_segments)
+    out = []
+    for j in range(N_SEGMENTS):
+        faces = dummy.faces[fseg == j].numpy()
+        patch = trimesh.Trimesh(dummy.rest_vertices.numpy() - dummy.rest_joints[j].numpy(), faces, process=False)
+        pts, _ = trimesh.sample.sample_surface_even(patch, per_segment * 4, seed=j)
+        if len(pts) < per_segment:
+            pts, _ = trimesh.sample.sample_surface(patch, per_segment * 4, seed=j)
+        idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
+        out.append(torch.tensor(pts[idx], dtype=DTYPE))
+    return torch.stack(out)
 
 
 def _capsule(a, b, radius):
