@@ -108,6 +108,13 @@ def test_shipped_patch_samples_lie_on_their_patches(dummy):
             assert d2.min(1).values.max() < 1e-18
 
 
+def test_a_missing_surface_file_is_named(tmp_path):
+    from torchcap.errors import TorchcapError
+
+    with pytest.raises(TorchcapError, match="surface file .*gone.npz is missing"):
+        load_surface(tmp_path / "gone.npz")
+
+
 def test_write_surface_round_trips(tmp_path, monkeypatch):
     """write_surface writes what load_surface reads; from the shipped surface (the union, tested above, is faked
     here to keep this fast) it writes the shipped file's samples, with the trimesh that made them."""

@@ -472,6 +472,11 @@ def load_surface(path: str | Path = SURFACE_FILE) -> dict:
     """The shipped rest surface (:meth:`MeshDummy.build_surface`'s keys, as tensors), the patch samples
     ``samples_<count>`` ``(15, count, 3)`` of the counts in ``SHIPPED_SAMPLES``, and the ``manifold3d`` and
     ``trimesh`` versions that computed them (strings)."""
+    if not Path(path).is_file():
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError(f"the mesh dummy's surface file {path} is missing (it ships with torchcap: reinstall it, "
+                            "or remake the file with torchcap.mesh_body.write_surface)")
     with np.load(path, allow_pickle=False) as data:
         out = {"vertices": torch.from_numpy(data["vertices"].astype(np.float64)),
                "faces": torch.from_numpy(data["faces"].astype(np.int64)),
