@@ -249,9 +249,15 @@ def _malloc_trim():
     return os.environ.get("MALLOC_TRIM_THRESHOLD_")
 
 
+def _tick_interval():
+    import dask
+
+    return dask.config.get("distributed.admin.tick.interval")
+
+
 def test_local_cluster_workers_keep_glibc_adaptive_trimming():
     distributed = pytest.importorskip("dask.distributed")
-    from torchcap.sweep import local_cluster
+    from torchcap.sweep import QUIET_CLUSTER, local_cluster
 
     import os
 
@@ -260,6 +266,8 @@ def test_local_cluster_workers_keep_glibc_adaptive_trimming():
     try:
         with local_cluster(1) as cluster, distributed.Client(cluster) as client:
             assert set(client.run(_malloc_trim).values()) == {None}
+            # ... and the quieter upkeep reaches the workers too
+            assert set(client.run(_tick_interval).values()) == {QUIET_CLUSTER["distributed.admin.tick.interval"]}
         assert os.environ["MALLOC_TRIM_THRESHOLD_"] == "65536"  # this process's own setting is kept
     finally:
         if before is None:

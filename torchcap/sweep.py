@@ -758,6 +758,12 @@ def _fit_cost(config: SweepConfig, task: Task, objective: str) -> int:
     return frame_count(config, task.motion) * len(task.groups) * (2 if objective == "improved" else 1)
 
 
+#: Dask settings of :func:`local_cluster`: its event loops' health tick (20 ms by default), system monitor (500 ms)
+#: and work stealing (every 100 ms).
+QUIET_CLUSTER = {"distributed.admin.tick.interval": "1s", "distributed.admin.system-monitor.interval": "5s",
+                 "distributed.scheduler.work-stealing": False}
+
+
 def local_cluster(workers: int):
     """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes for sweeps.
 
@@ -765,13 +771,18 @@ def local_cluster(workers: int):
     temporaries back to the system at every free: the mesh dummy's fits then ran 3 times slower, most of the
     time in the kernel. Here it is left unset, so glibc keeps its adaptive thresholds: not set by the nannies,
     and not inherited from this process (where an earlier cluster's nannies may have set it).
+
+    The cluster's own upkeep is slowed too (``QUIET_CLUSTER``): with Dask's defaults this process (scheduler and
+    nannies) used 7.4 % of a core while the workers fitted, taken from them on a 2-core machine; with these
+    settings 2.0 % (CPU ticks over 30 s of a two-worker sweep, on the slow machine of 2026-12-16). Tasks are
+    placed on workers by :func:`_run_dask` itself, so work stealing has nothing to do.
     """
     import dask
     from dask.distributed import LocalCluster
 
     inherited = os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
     try:
-        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None, **QUIET_CLUSTER}):
             return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     finally:
         if inherited is not None:
