@@ -774,7 +774,7 @@ def local_cluster(workers: int):
 
     The cluster's own upkeep is slowed too (``QUIET_CLUSTER``): with Dask's defaults this process (scheduler and
     nannies) used 7.4 % of a core while the workers fitted, taken from them on a 2-core machine; with these
-    settings 2.0 % (CPU ticks over 30 s of a two-worker sweep, on the slow machine of 2026-12-16). Tasks are
+    settings 2.3 % (CPU ticks over 30 s of a two-worker sweep, on the slow machine of 2026-12-16). Tasks are
     placed on workers by :func:`_run_dask` itself, so work stealing has nothing to do.
     """
     import dask
