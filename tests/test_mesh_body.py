@@ -97,11 +97,12 @@ def test_shipped_patch_samples_lie_on_their_patches(dummy):
     from torchcap.mesh_distances import face_segments, point_triangle
 
     fseg = face_segments(dummy.faces, dummy.vertex_segments)
+    shipped = load_surface()
     for n in SHIPPED_SAMPLES:
-        samples = load_surface()[f"samples_{n}"]
+        samples = shipped[f"samples_{n}"]
         assert samples.shape == (15, n, 3) and torch.equal(dummy.surface_samples(n), samples)
-        if _installed("trimesh") == load_surface()["trimesh"]:
-            assert torch.equal(_sample_patches(dummy, n), samples)
+        if _installed("trimesh") == shipped["trimesh"]:
+            assert torch.equal(_sample_patches(shipped, dummy.rest_joints, n), samples)
         for j in range(15):  # every sample on a triangle of its own patch (the reference point-triangle distance)
             tri = (dummy.rest_vertices - dummy.rest_joints[j])[dummy.faces[fseg == j]]  # (F, 3, 3)
             d2, _ = point_triangle(samples[j][:, None], tri[None, :, 0], tri[None, :, 1], tri[None, :, 2])
@@ -211,8 +212,8 @@ def test_every_segment_axis_lies_inside_the_surface(dummy):
         sk = dummy(p)
         t = torch.linspace(0.1, 0.9, 5, dtype=torch.float64)[:, None, None]
         pts = (sk.joints[0] + t * (sk.ends[0] - sk.joints[0])).reshape(-1, 3).numpy()
-        inside = np.array([_inside_by_ray_parity(dummy.vertices(p)[0].numpy(), dummy.faces.numpy(), q[None, :2],
-                                                 q[2:])[0, 0] for q in pts])
+        v, f = dummy.vertices(p)[0].numpy(), dummy.faces.numpy()
+        inside = np.array([_inside_by_ray_parity(v, f, q[None, :2], q[2:])[0, 0] for q in pts])
         assert inside.all(), f"{(~inside).sum()} axis points outside the surface"
 
 

@@ -491,13 +491,12 @@ def write_surface(path: str | Path = SURFACE_FILE) -> dict:
     its patch samples (:func:`_sample_patches`, the counts in ``SHIPPED_SAMPLES``), and write them to ``path`` with
     those versions; returns what was written. Changing the shipped file changes the dummy, and so every mesh
     result: ``python -c "from torchcap.mesh_body import write_surface; write_surface()"`` with
-    ``manifold3d==3.5.5`` and ``trimesh==5.2.5`` remakes the shipped one bit for bit."""
+    ``manifold3d==3.5.5`` and ``trimesh==5.2.5`` remakes the shipped arrays bit for bit."""
     import importlib.metadata
 
     dummy = MeshDummy()
     surface = dummy.build_surface()
-    dummy.__dict__["geometry"] = {**surface}  # the samples are of this surface, not of the shipped one
-    samples = {f"samples_{n}": _sample_patches(dummy, n) for n in SHIPPED_SAMPLES}
+    samples = {f"samples_{n}": _sample_patches(surface, dummy.rest_joints, n) for n in SHIPPED_SAMPLES}
     versions = {name: importlib.metadata.version(name) for name in ("manifold3d", "trimesh")}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -538,21 +537,25 @@ def _patch_samples(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
     in ``SHIPPED_SAMPLES`` (trimesh's sampler may change between its versions), else trimesh's."""
     if per_segment not in _SAMPLES:
         shipped = load_surface().get(f"samples_{per_segment}")
-        _SAMPLES[per_segment] = shipped if shipped is not None else _sample_patches(dummy, per_segment)
+        if shipped is None:
+            shipped = _sample_patches(dummy.geometry, dummy.rest_joints, per_segment)
+        _SAMPLES[per_segment] = shipped
     return _SAMPLES[per_segment]
 
 
-def _sample_patches(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
-    """:func:`_patch_samples` computed with trimesh's even sampler (seeded per segment)."""
+def _sample_patches(surface: dict, rest_joints: torch.Tensor, per_segment: int) -> torch.Tensor:
+    """:func:`_patch_samples` of a rest surface (``vertices``, ``faces`` and ``vertex_segments``, as
+    :meth:`MeshDummy.build_surface` returns them), computed with trimesh's even sampler (seeded per segment)."""
     import trimesh
 
     from torchcap.mesh_distances import face_segments
 
-    fseg = face_segments(dummy.faces, dummy.vertex_segments)
+    vertices, all_faces = surface["vertices"], surface["faces"]
+    fseg = face_segments(all_faces, surface["vertex_segments"])
     out = []
     for j in range(N_SEGMENTS):
-        faces = dummy.faces[fseg == j].numpy()
-        patch = trimesh.Trimesh(dummy.rest_vertices.numpy() - dummy.rest_joints[j].numpy(), faces, process=False)
+        faces = all_faces[fseg == j].numpy()
+        patch = trimesh.Trimesh(vertices.numpy() - rest_joints[j].numpy(), faces, process=False)
         pts, _ = trimesh.sample.sample_surface_even(patch, per_segment * 4, seed=j)
         if len(pts) < per_segment:
             pts, _ = trimesh.sample.sample_surface(patch, per_segment * 4, seed=j)
