@@ -1,12 +1,13 @@
 """Batched fitting: independence of rows, per-row stopping, limits, finite gradients, and the no-truth guard."""
 
 import inspect
+import math
 
 import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.cameras import RigBatch
+from torchcap.cameras import RigBatch, project
 from torchcap.carve import carve
 from torchcap.cli import main
 from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
@@ -242,20 +243,31 @@ def test_config_validation():
 
 
 def test_step_defaults_per_objective():
-    from torchcap.fit import MESH_PAPER_TRACKING, STEP_DEFAULTS, STOP_DEFAULTS
+    from torchcap.fit import (CONTAINMENT_WEIGHT, MESH_PAPER_TRACKING, SIMPLE_IMPROVED_TRACKING, STEP_DEFAULTS,
+                              STOP_DEFAULTS)
 
     for objective, (lr, decay) in STEP_DEFAULTS.items():
         for body in ("simple", "mesh"):
             resolved = FitConfig(objective=objective).resolved(body)
-            own = MESH_PAPER_TRACKING if (body, objective) == ("mesh", "paper") else {}
+            own = {("mesh", "paper"): MESH_PAPER_TRACKING, ("simple", "improved"): SIMPLE_IMPROVED_TRACKING}.get(
+                (body, objective), {})
             assert (resolved.lr, resolved.lr_decay) == (own.get("lr", lr), own.get("lr_decay", decay))
             rel_tol, patience, cap = STOP_DEFAULTS[objective]
             assert (resolved.rel_tol, resolved.patience, resolved.max_iterations) == (
                 own.get("rel_tol", rel_tol), own.get("patience", patience), own.get("max_iterations", cap))
             assert resolved.weights == own.get("weights")
+            assert resolved.containment_weight == own.get("containment_weight", CONTAINMENT_WEIGHT)
+            assert resolved.containment_huber_m == own.get("containment_huber_m", 0.0)
     assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003
     mine = FitConfig(objective="paper", rel_tol=0.01, weights=(2.0,) * 15).resolved("mesh")  # given values win
     assert (mine.rel_tol, mine.weights, mine.patience) == (0.01, (2.0,) * 15, MESH_PAPER_TRACKING["patience"])
+    mine = FitConfig(objective="improved", containment_weight=5.0).resolved("simple")
+    assert (mine.containment_weight, mine.rel_tol) == (5.0, SIMPLE_IMPROVED_TRACKING["rel_tol"])
+    from torchcap.errors import TorchcapError
+
+    for name in ("containment_weight", "containment_huber_m"):
+        with pytest.raises(TorchcapError, match=name):
+            FitConfig(**{name: -1.0}).validate()
 
 
 def test_targets_keep_the_largest_component_unless_asked():
@@ -334,3 +346,56 @@ def test_linear_projection_of_samples_equals_project(body_name):
         value = objective._containment(sk)
         objective.linear_cameras = False
         assert torch.allclose(value, objective._containment(sk), rtol=1e-4 if dtype == torch.float32 else 1e-10)
+
+
+def _containment_reference(objective, poses, tau):
+    """The containment term point by point: pose each sample, project it, read the distance map bilinearly
+    (a point off the image: at the nearest border pixel, plus its distance to the image), metres at its depth,
+    squared or, beyond ``tau`` (if not 0), Huber-linear; the mean over samples and cameras of each row."""
+    body, rigs = objective.body, objective.rigs
+    sk = body(poses)
+    out = []
+    for b in range(poses.shape[0]):
+        pts = (torch.einsum("jck,jmk->jmc", sk.frames[b], objective.samples) + sk.starts[b, :, None]).reshape(-1, 3)
+        total, n = 0.0, 0
+        for c in range(rigs.K.shape[1]):
+            uv, depth = project(pts[None], rigs.index(torch.tensor([b])))
+            dmap = objective.maps_rows[b, c]
+            h, w = dmap.shape
+            for (u, v), z in zip(uv[0, c].tolist(), depth[0, c].tolist()):
+                cu, cv = min(max(u, 0.0), w - 1.0), min(max(v, 0.0), h - 1.0)
+                u0, v0 = min(int(cu), w - 2), min(int(cv), h - 2)
+                fu, fv = cu - u0, cv - v0
+                px = ((1 - fu) * (1 - fv) * dmap[v0, u0] + fu * (1 - fv) * dmap[v0, u0 + 1]
+                      + (1 - fu) * fv * dmap[v0 + 1, u0] + fu * fv * dmap[v0 + 1, u0 + 1]).item()
+                px += math.hypot(u - cu, v - cv)
+                m = px * max(z, 1e-3) / rigs.K[b, c, 0, 0].item()
+                total += m * m if tau == 0 or m <= tau else tau * (2 * m - tau)
+                n += 1
+        out.append(total / n)
+    return torch.tensor(out, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.01])
+def test_containment_term_against_pointwise_reference(tau):
+    """The improved objective's containment term (plain squares, and with its Huber threshold) equals the
+    point-by-point definition on postures whose limbs stick out of the silhouettes, with finite gradients."""
+    body, rig = SimpleDummy(), preset("P1+top")
+    gen = torch.Generator().manual_seed(3)
+    truth = body.standing_pose()[None]
+    poses = body.clamp(truth.repeat(2, 1) + 0.5 * (torch.rand(2, 32, generator=gen, dtype=torch.float64) - 0.5))
+    poses[1, 0] += 0.3  # the whole body partly off its silhouettes (and off one image's edge, with the overhead view)
+    masks = render(body, truth, rig)
+    hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    targets = make_targets([hull] * 2, masks, rig.batch(), [0, 0])
+    objective = Objective(body, targets, FitConfig(objective="improved", containment_huber_m=tau, samples_per_segment=8,
+                                                   dtype=torch.float64))
+    value = objective._containment(body(poses))
+    expected = _containment_reference(objective, poses, tau)
+    assert (expected > 0).all()
+    assert torch.allclose(value, expected, rtol=1e-9, atol=1e-15)
+    if tau:  # points beyond the threshold were reached, and pay less than their squares
+        assert (value < _containment_reference(objective, poses, 0.0)).all()
+    p = poses.clone().requires_grad_(True)
+    objective._containment(body(p)).sum().backward()
+    assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0

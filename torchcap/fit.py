@@ -12,9 +12,10 @@ Objectives (per fit row, over the row's boundary-voxel centres ``C_i``):
 * ``"improved"``: what the visual hull guarantees. The true body lies inside
   every silhouette cone, so points sampled on the fitted dummy's surface pay
   their squared distance (in metres at their depth) to the silhouette in every
-  camera; and since bulges and phantoms only ever add volume *outside* the
-  body, the hull term is the paper's with a Huber kernel (25 mm) for
-  centres outside the dummy, so far-away excess volume cannot drag it.
+  camera (for the simple dummy, linearly beyond 10 mm:
+  ``SIMPLE_IMPROVED_TRACKING``); and since bulges and phantoms only ever add
+  volume *outside* the body, the hull term is the paper's with a Huber kernel
+  (25 mm) for centres outside the dummy, so far-away excess volume cannot drag it.
 
 The centres are those of each hull's component of largest volume
 (:func:`make_targets`): the paper's tracker grows the boundary from a seed
@@ -27,8 +28,9 @@ for ``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep
 their best posture while the others go on. Step sizes (and their per-step
 decay) and the stopping rule default per objective (``STEP_DEFAULTS``,
 ``STOP_DEFAULTS``); the mesh dummy's paper objective has its own, with segment
-weights (``MESH_PAPER_TRACKING``). After every step the posture is projected
-onto the joint limits.
+weights (``MESH_PAPER_TRACKING``), and the simple dummy's improved objective its
+own, with its containment weight and threshold (``SIMPLE_IMPROVED_TRACKING``).
+After every step the posture is projected onto the joint limits.
 
 Motion capture (section 3.5): frame 0 starts from the standing posture placed
 at the hull's centroid with the subject's initial heading; every later frame
@@ -67,6 +69,26 @@ STEP_DEFAULTS = {"paper": (0.015, 0.98), "axis": (0.015, 0.98), "improved": (0.0
 
 #: Stopping rule of a tracked frame (``rel_tol``, ``patience``, ``max_iterations``), per objective.
 STOP_DEFAULTS = {"paper": (1e-3, 10, 150), "axis": (1e-3, 10, 150), "improved": (1e-3, 10, 150)}
+
+#: Weight of the improved objective's silhouette-containment term (the mesh dummy's; the simple dummy's is in
+#: ``SIMPLE_IMPROVED_TRACKING``).
+CONTAINMENT_WEIGHT = 10.0
+
+#: The simple dummy's improved objective tracks with its own containment weight, containment Huber threshold and
+#: stopping rule. Fitted from the *true* posture (every third walk frame, P1+top, 50 mm, run to 1e-5 over 30
+#: steps) it ended 4.97 mm from it with the weight 10, 3.70 with 30 or 100: the hull term's centres, which lie up
+#: to half a voxel outside the body, pull the surface out until the containment term stops it. Tracking (P1+top,
+#: every frame; posture error at 50 / 35 / 20 mm, iterations per frame counting both starts), plain squares:
+#: weight 10 and 1e-3 over 10 steps (at most 150), the old default: walk 5.61 / 5.66 / 5.28 mm, 94; weight 30:
+#: 5.52 / 5.33 / 5.06, 103; weight 30 with 1e-4 over 20 (at most 300): 4.90 / 4.62 / 4.60, 224-239, but the
+#: gymnastics lost track at 50 mm (39.5 mm; 132 mm in its last frames); weight 100: walk 4.97 / 4.73 / 4.81;
+#: weight 30 with 1e-5 over 30 (at most 400): 4.52 at 50 mm for 608 iterations. A step of 0.02 instead of 0.01
+#: lost the walk (19.5 mm). Refining each frame's weight-10 fit with weight 30 gained little (walk 5.50 at 50 mm;
+#: gymnastics 8.46 / 7.57 / 5.67). With the containment cost linear beyond 10 mm (so a limb far outside a
+#: silhouette cannot outweigh the rest), weight 30 and 1e-4 over 20: walk 4.73 / 4.39 / 4.56 (210-225
+#: iterations), gymnastics 4.25 at 50 mm, run 25.1 / 23.0 / 22.8 (29.7 / 31.3 / 29.2 with the old default).
+SIMPLE_IMPROVED_TRACKING = {"containment_weight": 30.0, "containment_huber_m": 0.01, "rel_tol": 1e-4, "patience": 20,
+                            "max_iterations": 300}
 
 #: The mesh dummy's paper objective tracks with its own step, stopping rule and segment weights. With the
 #: decaying 0.015 step and the 1e-3 rule the fit stopped short where limbs move fast: on the gymnastics
@@ -164,15 +186,21 @@ class FitConfig:
     """Per-step factor on the step size within a frame's fit (1 keeps it constant); None: the objective's own."""
     max_iterations: int | None = None
     """Iteration cap per tracked frame; None: the objective's own (``STOP_DEFAULTS``, 150; the mesh dummy's
-    paper objective ``MESH_PAPER_TRACKING``, as for ``rel_tol`` and ``patience``)."""
+    paper objective ``MESH_PAPER_TRACKING``, the simple dummy's improved objective ``SIMPLE_IMPROVED_TRACKING``,
+    as for ``rel_tol`` and ``patience``)."""
     max_iterations_first: int = 400
     """Iteration cap of the coarse first stage of frame 0."""
     rel_tol: float | None = None
     """A row stops when its objective has not decreased by this fraction of its best value (1e-3) ..."""
     patience: int | None = None
     """... for this many consecutive steps (10)."""
-    containment_weight: float = 10.0
-    """Weight of the silhouette-containment term of the improved objective."""
+    containment_weight: float | None = None
+    """Weight of the silhouette-containment term of the improved objective; None: the body's own (10; the
+    simple dummy's: ``SIMPLE_IMPROVED_TRACKING``)."""
+    containment_huber_m: float | None = None
+    """Huber threshold of the containment term, metres: a surface point further than this outside a silhouette
+    pays linearly, so a limb far outside cannot outweigh the rest; 0 keeps plain squares. None: the body's own
+    (0; the simple dummy's: ``SIMPLE_IMPROVED_TRACKING``)."""
     huber_m: float = 0.025
     """Huber threshold of the improved objective's hull term, metres. Chosen on the walk: half a voxel
     was best at 50 mm and a whole voxel at 20 mm, so the threshold is a fixed 25 mm."""
@@ -193,8 +221,11 @@ class FitConfig:
         own.update(zip(("rel_tol", "patience", "max_iterations"), STOP_DEFAULTS[self.objective]))
         own["adam_eps"] = EPS_DEFAULTS[body][self.objective]
         own["predict"] = (MESH_PREDICT_DEFAULTS if body == "mesh" else PREDICT_DEFAULTS)[self.objective]
+        own["containment_weight"], own["containment_huber_m"] = CONTAINMENT_WEIGHT, 0.0
         if body == "mesh" and self.objective == "paper":
             own.update(MESH_PAPER_TRACKING)
+        if body == "simple" and self.objective == "improved":
+            own.update(SIMPLE_IMPROVED_TRACKING)
         return replace(self, **{k: v for k, v in own.items() if getattr(self, k) is None})
 
     def validate(self) -> None:
@@ -204,6 +235,10 @@ class FitConfig:
             raise TorchcapError("lr_decay must be in (0, 1]")
         if self.weights is not None and (len(self.weights) == 0 or any(not (w > 0) for w in self.weights)):
             raise TorchcapError("weights must be positive numbers, one per segment")
+        for name in ("containment_weight", "containment_huber_m"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise TorchcapError(f"{name} must be zero or positive")
         for name in ("lr", "lr_first", "rel_tol", "adam_eps"):
             value = getattr(self, name)
             if value is not None and not value > 0:
@@ -466,7 +501,8 @@ class Objective:
         return hull_term + self.config.containment_weight * self._containment(sk)
 
     def _containment(self, sk) -> torch.Tensor:
-        """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras."""
+        """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras; beyond
+        ``containment_huber_m`` (if not 0) a point's cost grows linearly (the Huber kernel, as :meth:`_huber`)."""
         u, v, depth = self._sample_pixels(sk) if self.linear_cameras else self._sample_pixels_reference(sk)
         b, c, p = u.shape
         h, w = self.maps_rows.shape[-2:]
@@ -479,8 +515,10 @@ class Objective:
                                                   padding_mode="border", align_corners=True).reshape(b, c, p)
         px = sampled + torch.sqrt(off_u * off_u + off_v * off_v + 1e-12) * ((off_u > 0) | (off_v > 0))
         metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
+        tau = self.config.containment_huber_m
+        cost = metres * metres if tau == 0 else torch.where(metres > tau, tau * (2 * metres - tau), metres * metres)
         present = self.rigs.camera_mask[..., None].to(u.dtype)
-        return (metres * metres * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
+        return (cost * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
 
     def _sample_pixels(self, sk):
         """Pixel coordinates ``u``, ``v`` and depth, each ``(B, C, P)``, of the dummy's surface samples in every
