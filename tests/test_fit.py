@@ -384,7 +384,7 @@ def test_containment_term_against_pointwise_reference(tau):
     gen = torch.Generator().manual_seed(3)
     truth = body.standing_pose()[None]
     poses = body.clamp(truth.repeat(2, 1) + 0.5 * (torch.rand(2, 32, generator=gen, dtype=torch.float64) - 0.5))
-    poses[1, 0] += 0.3  # the whole body partly off its silhouettes (and off one image's edge, with the overhead view)
+    poses[1, 0] += 0.3  # the whole body moved 0.3 m off its silhouettes
     masks = render(body, truth, rig)
     hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
     targets = make_targets([hull] * 2, masks, rig.batch(), [0, 0])
