@@ -475,7 +475,7 @@ class Objective:
         """The improved objective's hull term per centre: squared distance, linear beyond ``huber_m`` outside."""
         tau = self.config.huber_m
         if s.dtype != torch.bool:  # a signed distance
-            return torch.where(s > tau, tau * (2 * s - tau), s * s)
+            return huber_square(s, tau)
         far = s & (d2 > tau * tau)
         root = torch.sqrt(torch.where(far, d2, torch.ones_like(d2)))
         return torch.where(far, tau * (2 * root - tau), d2)
@@ -516,7 +516,7 @@ class Objective:
         px = sampled + torch.sqrt(off_u * off_u + off_v * off_v + 1e-12) * ((off_u > 0) | (off_v > 0))
         metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
         tau = self.config.containment_huber_m
-        cost = metres * metres if tau == 0 else torch.where(metres > tau, tau * (2 * metres - tau), metres * metres)
+        cost = metres * metres if tau == 0 else huber_square(metres, tau)
         present = self.rigs.camera_mask[..., None].to(u.dtype)
         return (cost * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
 
@@ -537,6 +537,11 @@ class Objective:
         pts = torch.einsum("bjck,jmk->bjmc", sk.frames, self.samples) + sk.starts[:, :, None]
         uv, depth = project(pts.reshape(pts.shape[0], -1, 3), self.rigs)  # (B, C, P, 2), (B, C, P)
         return uv[..., 0], uv[..., 1], depth
+
+
+def huber_square(x: torch.Tensor, tau: float) -> torch.Tensor:
+    """``x^2`` up to ``tau``, then linear with the same value and slope: ``tau (2 x - tau)`` (elementwise)."""
+    return torch.where(x > tau, tau * (2 * x - tau), x * x)
 
 
 def _detached(sk):
