@@ -4,6 +4,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,8 @@ from torchcap.cli import main
 from torchcap.errors import TorchcapError
 from torchcap.report import write_report
 from torchcap.rigs import preset
-from torchcap.sweep import RESULT_COLUMNS, Store, _camera_subset, load_config, parse_config, plan, run
+from torchcap.sweep import (RESULT_COLUMNS, Store, _camera_subset, code_fingerprint, load_config,
+                            package_fingerprint, parse_config, plan, run)
 
 SMALL = """
 title = "small"
@@ -164,6 +166,60 @@ def test_other_settings_in_the_same_folder_are_refused(small, tmp_path, capsys):
     other = write(tmp_path, SMALL.replace("max_iterations = 40", "max_iterations = 41"))
     assert main(["sweep", str(other), "--out", str(out), "--quiet"]) == 2
     assert "different settings (fit)" in capsys.readouterr().err
+
+
+def test_rows_of_other_code_are_not_resumed(small, tmp_path, capsys):
+    """A folder whose rows were computed by other torchcap code (another fingerprint, or none recorded by an older
+    version) is refused with a message and left as it was; without rows to reuse it is simply taken over."""
+    import shutil
+
+    import tomli_w
+
+    config, out, _ = small
+    for stale in ("0123456789abcdef", None):
+        copy = tmp_path / f"copy-{stale}"
+        shutil.copytree(out, copy)
+        stored = tomllib.loads((copy / "sweep.toml").read_text())
+        assert stored["code"] == code_fingerprint()
+        if stale is None:
+            del stored["code"]
+        else:
+            stored["code"] = stale
+        (copy / "sweep.toml").write_text(tomli_w.dumps(stored))
+        before = {p.name: p.read_bytes() for p in copy.rglob("*") if p.is_file()}
+        assert main(["sweep", str(config), "--out", str(copy), "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "other torchcap code" in err and (stale or "not recorded") in err and code_fingerprint() in err
+        assert "Traceback" not in err
+        assert {p.name: p.read_bytes() for p in copy.rglob("*") if p.is_file()} == before  # nothing lost
+    shutil.rmtree(copy / "groups")
+    Store(copy, load_config(config)).open()  # nothing to reuse: the folder is taken over
+    assert tomllib.loads((copy / "sweep.toml").read_text())["code"] == code_fingerprint()
+
+
+def test_code_fingerprint_covers_the_code_that_computes_rows(tmp_path):
+    """The fingerprint changes with any computing module or data file, not with the report's or benchmarks' code
+    or Python's caches."""
+    import shutil
+
+    import torchcap.sweep as sweep
+
+    root = tmp_path / "torchcap"
+    shutil.copytree(Path(sweep.__file__).resolve().parent, root)
+    first = package_fingerprint(root)
+    assert first == code_fingerprint() and len(first) == 16
+    for name in sweep.PRESENTATION_MODULES:
+        (root / name).write_text((root / name).read_text() + "\n# presentation only\n")
+    (root / "__pycache__").mkdir(exist_ok=True)
+    (root / "__pycache__" / "fit.cpython-311.pyc").write_bytes(b"stale")
+    assert package_fingerprint(root) == first
+    for name in ("fit.py", "data/mesh_dummy_surface.npz"):
+        saved = (root / name).read_bytes()
+        (root / name).write_bytes(saved + b"\n")
+        assert package_fingerprint(root) != first
+        (root / name).write_bytes(saved)
+    (root / "fit.py").rename(root / "fit2.py")  # a file's name counts too
+    assert package_fingerprint(root) != first
 
 
 def test_missing_config_and_report_folder(tmp_path, capsys):

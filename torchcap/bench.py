@@ -30,8 +30,23 @@ def _median_ms(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _cpu_model() -> str:
+    """The processor's model name (Linux's ``/proc/cpuinfo``), else what :mod:`platform` knows."""
+    try:
+        with open("/proc/cpuinfo") as info:
+            for line in info:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
 def _machine() -> str:
-    return f"{platform.machine()}, {torch.get_num_threads()} torch threads, torch {torch.__version__}"
+    """The host of a benchmark: results and times differ by processor and by its vector instructions (the
+    kernels PyTorch picks, ``torch.backends.cpu.get_cpu_capability()``)."""
+    return (f"{platform.machine()}, {_cpu_model()}, {torch.backends.cpu.get_cpu_capability()}, "
+            f"{torch.get_num_threads()} torch threads, torch {torch.__version__}")
 
 
 def bench_render(repeats: int = 7) -> str:

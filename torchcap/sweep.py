@@ -32,11 +32,16 @@ continues the task from its last finished frame.
 Determinism: a row's float32 rounding may depend on the rows it is batched
 with, so the plan is a pure function of the config and of what is already
 done, and the same tasks run on one process or on Dask workers. The same
-config gives the same numbers, bit for bit.
+config gives the same numbers, bit for bit, on the same kind of processor
+(PyTorch's kernels round differently with different vector instructions, and
+the tracker amplifies that; see the README). A folder records the code that
+computed its rows (:func:`code_fingerprint`): a rerun with other code refuses
+to mix its rows with them.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -599,6 +604,27 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
 # --- storage -------------------------------------------------------------------------------------
 
 
+#: Modules that do not change a sweep's numbers, left out of :func:`code_fingerprint`.
+PRESENTATION_MODULES = ("bench.py", "report.py")
+
+
+@functools.lru_cache(maxsize=1)
+def code_fingerprint() -> str:
+    """A short hash of the torchcap code and data that compute a sweep's rows (every file of the package but
+    :data:`PRESENTATION_MODULES`): rows computed by code with another fingerprint are not resumed."""
+    return package_fingerprint(Path(__file__).resolve().parent)
+
+
+def package_fingerprint(root: Path) -> str:
+    """:func:`code_fingerprint` of the package files under ``root`` (names and contents; caches left out)."""
+    digest = hashlib.sha1()
+    files = sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts
+                   and p.name not in PRESENTATION_MODULES)
+    for path in files:
+        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
 class Store:
     """A sweep's output folder: per-task group files, the derived CSVs and checkpoints."""
 
@@ -623,10 +649,22 @@ class Store:
                 keys = [k for k in set(before) | set(now) if before.get(k) != now.get(k)]
                 raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(sorted(keys))}); "
                                     "use another --out, or delete the folder to start again")
+            code = previous.get("code")
+            if code != code_fingerprint() and self._computed():
+                raise TorchcapError(
+                    f"{self.out} holds rows computed by other torchcap code (code fingerprint {code or 'not recorded'}, "
+                    f"this code {code_fingerprint()}); resuming would mix them with rows of this code. Finish the "
+                    f"sweep with the code that started it, use another --out, or delete {self.groups} and "
+                    f"{self.checkpoints} to compute every row again")
         self.groups.mkdir(parents=True, exist_ok=True)
         self.checkpoints.mkdir(exist_ok=True)
-        data = {"config": _drop_none(self.config.to_toml()), "settings": _drop_none(self.config.settings())}
+        data = {"config": _drop_none(self.config.to_toml()), "settings": _drop_none(self.config.settings()),
+                "code": code_fingerprint()}
         _atomic_write(stored, tomli_w.dumps(data))
+
+    def _computed(self) -> bool:
+        """Does the folder hold rows a run would reuse (finished groups or checkpoints)?"""
+        return any(self.groups.glob("*.csv")) or any(self.checkpoints.glob("*.pt"))
 
     def wide(self) -> pd.DataFrame:
         """Every finished row (all group files), in a stable order."""
