@@ -245,3 +245,18 @@ def test_console_script_has_no_traceback(tmp_path):
                              "--voxel", "20"], capture_output=True, text=True)
     assert result.returncode == 2
     assert "Traceback" not in result.stderr and "not found" in result.stderr
+
+
+def test_bench_report_replaces_a_benchmark_written_on_another_host(tmp_path):
+    """``torchcap bench X --out`` replaces X's section in place, whatever host wrote it, and keeps the others."""
+    from torchcap.bench import _machine, write_report
+
+    path = tmp_path / "bench.md"
+    write_report({"render (hostA)": "r", "fit (hostA)": "old fit", "mesh (hostA)": "m"}, path)
+    write_report({f"fit ({_machine()})": "new fit"}, path)
+    text = path.read_text()
+    headers = [line for line in text.splitlines() if line.startswith("## ")]
+    assert headers == ["## render (hostA)", f"## fit ({_machine()})", "## mesh (hostA)"]
+    assert "new fit" in text and "old fit" not in text
+    write_report({"kernels (hostB)": "k"}, path)
+    assert path.read_text().splitlines().count("## kernels (hostB)") == 1 and "new fit" in path.read_text()

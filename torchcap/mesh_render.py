@@ -9,6 +9,15 @@ the tile's, every frame of a batch at once; a camera without distortion, whose p
 image of that plane, tests each triangle against the pixels of its own bounding box instead (same
 predicate, far fewer tests). Every vertex must lie in front of the camera (true for any camera that sees the
 studio's active area); a mesh reaching behind a camera is refused.
+
+A closed, consistently oriented mesh (``closed=True``, as the mesh dummy's) skips its back-facing triangles: of
+a closed surface, even a self-intersecting one, the front-facing triangles' projections cover every point that the
+back-facing ones cover (the ray of a point in general position crosses as many front-facing as back-facing
+triangles, since it starts outside the surface, every vertex being in front of the camera, and ends outside it;
+and each projection is closed), so the silhouette is the same with half the tests (tested to the pixel
+on random postures; the argument holds for either orientation). A triangle is back-facing when its signed area in
+the normalised plane, which has the sign of ``n . a`` for its normal ``n`` and corner ``a`` in camera coordinates,
+is positive beyond any rounding (:data:`BACK_FACING_MARGIN`); nearly edge-on triangles are kept.
 """
 
 from __future__ import annotations
@@ -20,14 +29,20 @@ from torchcap.errors import TorchcapError
 
 TILE = 16
 
+#: A triangle is skipped as back-facing (``closed=True``) when its signed area in the normalised plane exceeds this
+#: fraction of the product of its two edges' lengths (rounding errs by about 1e-14 of it): a front-facing triangle is
+#: never skipped, whatever the rounding.
+BACK_FACING_MARGIN = 1e-9
+
 #: Frames rendered per pass by :func:`torchcap.silhouettes.render`: the bounding-box pass gains nothing from more
 #: (its tables outgrow the caches): 16 frames of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2,
 #: 4, 8 and 16 frames per pass.
 FRAMES_PER_PASS = 2
 
 
-def _normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
-    """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre."""
+def normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
+    """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre (a camera's rays; computed once per
+    rig by :func:`torchcap.silhouettes.render` and passed to every pass)."""
     _, d_world = pixel_rays(rig, camera)
     d_cam = d_world @ rig.R[camera].T
     return d_cam[..., :2] / d_cam[..., 2:]
@@ -58,10 +73,18 @@ def _inside(corners: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return ((e0 >= 0) & (e1 >= 0) & (e2 >= 0)) | ((e0 <= 0) & (e1 <= 0) & (e2 <= 0))
 
 
+def back_facing(tri: torch.Tensor) -> torch.Tensor:
+    """``(*)`` True for the triangles ``(*, 3, 2)`` of an outward-oriented mesh in the normalised plane that face
+    away from the camera beyond any rounding (module docstring)."""
+    e1, e2 = tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]
+    return _cross(e1, e2) > BACK_FACING_MARGIN * e1.norm(dim=-1) * e2.norm(dim=-1)
+
+
 def _boxes_pass(out: torch.Tensor, tri: torch.Tensor, q_flat: torch.Tensor, K: torch.Tensor, h: int, w: int,
-                max_tests: int) -> None:
+                max_tests: int, keep: torch.Tensor | None = None) -> None:
     """Without lens distortion pixels are an affine image of the normalised plane, so each triangle need only
-    test the pixels of its own bounding box (widened by a pixel against rounding) with the same predicate."""
+    test the pixels of its own bounding box (widened by a pixel against rounding) with the same predicate.
+    ``keep`` ``(T, F)``: the triangles to test (default all)."""
     u = K[0, 0] * tri[..., 0] + K[0, 1] * tri[..., 1] + K[0, 2]  # (T, F, 3)
     v = K[1, 1] * tri[..., 1] + K[1, 2]
     u0 = (u.amin(-1).floor() - 1).clamp(0, w - 1).long()
@@ -69,6 +92,8 @@ def _boxes_pass(out: torch.Tensor, tri: torch.Tensor, q_flat: torch.Tensor, K: t
     v0 = (v.amin(-1).floor() - 1).clamp(0, h - 1).long()
     v1 = (v.amax(-1).ceil() + 1).clamp(0, h - 1).long()
     seen = (u.amax(-1) >= -1) & (u.amin(-1) <= w) & (v.amax(-1) >= -1) & (v.amin(-1) <= h)
+    if keep is not None:
+        seen &= keep
     frame_id, face_id = seen.nonzero(as_tuple=True)
     width = (u1 - u0 + 1)[frame_id, face_id]
     count = width * (v1 - v0 + 1)[frame_id, face_id]
@@ -89,14 +114,17 @@ def _boxes_pass(out: torch.Tensor, tri: torch.Tensor, q_flat: torch.Tensor, K: t
 
 
 def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, camera: int,
-                       max_tests: int = 4_000_000, tiles_only: bool = False) -> torch.Tensor:
+                       max_tests: int = 4_000_000, tiles_only: bool = False, closed: bool = False,
+                       pixels: torch.Tensor | None = None) -> torch.Tensor:
     """Silhouettes ``(T, H, W)`` of ``T`` posed meshes (``vertices`` ``(T, V, 3)``, ``faces`` ``(F, 3)``) in one camera.
 
     All frames are tested together: every (frame, tile, triangle) whose bounding boxes meet is one
     test of the tile's pixels, done in chunks of ``max_tests`` pixel tests; without distortion (and
-    unless ``tiles_only``) each triangle tests the pixels of its own bounding box instead.
+    unless ``tiles_only``) each triangle tests the pixels of its own bounding box instead. ``closed``: the mesh
+    is closed and consistently oriented, so its back-facing triangles are skipped (module docstring).
+    ``pixels``: the camera's :func:`normalised_pixels`, if already computed.
     """
-    q = _normalised_pixels(rig, camera)
+    q = normalised_pixels(rig, camera) if pixels is None else pixels
     h, w, _ = q.shape
     q_flat = q.reshape(-1, 2)
     x_cam = vertices.to(DTYPE) @ rig.R[camera].T + rig.t[camera]  # (T, V, 3)
@@ -106,8 +134,9 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     n_frames, n_faces = vertices.shape[0], faces.shape[0]
     out = torch.zeros(n_frames * h * w, dtype=torch.bool)
     tri = p[:, faces]  # (T, F, 3, 2)
+    keep = ~back_facing(tri) if closed else None  # (T, F)
     if not tiles_only and not bool((rig.dist[camera] != 0).any()):
-        _boxes_pass(out, tri, q_flat, rig.K[camera], h, w, max_tests)
+        _boxes_pass(out, tri, q_flat, rig.K[camera], h, w, max_tests, keep)
         return out.reshape(-1, h, w)
     tiles, boxes = _tiles(q)
     t_lo, t_hi = tri.amin(2), tri.amax(2)  # (T, F, 2)
@@ -116,6 +145,8 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     for f0 in range(0, n_frames, frames_per_pass):
         lo, hi = t_lo[f0:f0 + frames_per_pass, None], t_hi[f0:f0 + frames_per_pass, None]  # (t, 1, F, 2)
         meets = ((lo <= boxes[None, :, None, 2:]) & (hi >= boxes[None, :, None, :2])).all(-1)  # (t, nT, F)
+        if keep is not None:
+            meets &= keep[f0:f0 + frames_per_pass, None]
         frame_id, tile_id, face_id = meets.nonzero(as_tuple=True)
         frame_id = frame_id + f0
         for s in range(0, len(tile_id), step):
@@ -127,11 +158,13 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     return out.reshape(-1, h, w)
 
 
-def render_mesh(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig) -> torch.Tensor:
-    """Silhouettes ``(T, C, H, W)`` of posed meshes in every camera of a fixed rig (padded to the largest image)."""
+def render_mesh(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, closed: bool = False,
+                pixels: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """Silhouettes ``(T, C, H, W)`` of posed meshes in every camera of a fixed rig (padded to the largest image);
+    ``closed`` and ``pixels`` (one per camera) as in :func:`render_mesh_camera`."""
     w, h = (int(v) for v in rig.sizes.max(0).values)
     out = torch.zeros(vertices.shape[0], len(rig), h, w, dtype=torch.bool)
     for c in range(len(rig)):
-        sil = render_mesh_camera(vertices, faces, rig, c)
+        sil = render_mesh_camera(vertices, faces, rig, c, closed=closed, pixels=None if pixels is None else pixels[c])
         out[:, c, :sil.shape[1], :sil.shape[2]] = sil
     return out

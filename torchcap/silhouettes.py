@@ -261,9 +261,11 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
         groups.setdefault(id(r), []).append(i)
     for frame_ids in groups.values():
         rig = rig_list[frame_ids[0]]
+        # each camera's rays, once for all of the rig's passes
+        pixels = [mesh_render.normalised_pixels(rig, c) for c in range(n_cam)] if mesh else None
         for part in torch.tensor(frame_ids).split(chunk):
-            if mesh:
-                sil = mesh_render.render_mesh(body.vertices(poses[part]), body.faces, rig)
+            if mesh:  # (the dummy's surface is closed and outward-oriented)
+                sil = mesh_render.render_mesh(body.vertices(poses[part]), body.faces, rig, closed=True, pixels=pixels)
                 out[part, :, :sil.shape[2], :sil.shape[3]] = sil
                 continue
             for c in range(n_cam):
