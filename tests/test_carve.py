@@ -7,7 +7,7 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import DTYPE, RigBatch, make_rig
-from torchcap.carve import Hull, carve, carve_reference, distort_bounds
+from torchcap.carve import Hull, attribute_inner, boundary_components, carve, carve_reference, distort_bounds
 from torchcap.grid import VoxelGrid
 from torchcap.rigs import preset
 from torchcap.silhouettes import render
@@ -163,6 +163,11 @@ def test_components_and_connected_hull(tmp_path):
     assert float(vols.sum()) == pytest.approx(hull.volume_m3, rel=1e-9)
     big = hull.connected()
     assert big.volume_m3 == pytest.approx(float(vols.max()), rel=1e-9)
+    # the labels a connected hull carries (all 0) are what attributing it afresh gives
+    assert torch.equal(big.component_labels(), boundary_components(big.boundary_index, big.boundary_codes,
+                                                                   big.grid.shape))
+    assert torch.equal(big.inner_labels(), attribute_inner(big)) and len(big.inner_labels()) > 0
+    assert torch.equal(hull.inner_labels(), attribute_inner(hull))  # computed once, the same
     near_b = hull.connected(seed=(1.0, 1.2, 1.0))
     near_a = hull.connected(seed=(-1.0, -1.0, 1.0))
     assert near_a.boundary_centres[:, 0].mean() < 0 < near_b.boundary_centres[:, 0].mean()

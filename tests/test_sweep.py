@@ -299,6 +299,23 @@ def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
     assert a.equals(b)
 
 
+def test_dask_hands_out_prepares_then_the_costliest_ready_fit():
+    from torchcap.sweep import Task, next_unit
+
+    walk, run_ = Task("walk", (("P1+top", 50.0),), ("paper", "improved")), Task("run", (("P1+top", 50.0),), ("paper",))
+    to_prepare, ready = [run_, walk], set()
+    units = [(walk, "improved"), (run_, "paper"), (walk, "paper")]  # costliest first
+    assert next_unit(to_prepare, units, ready) == (run_, None)
+    assert next_unit(to_prepare, units, ready) == (walk, None) and to_prepare == []
+    assert next_unit(to_prepare, units, ready) is None  # nothing prepared yet: the thread waits
+    ready.add(run_)  # run's prepare finished first: its fit starts although walk's fits cost more
+    assert next_unit(to_prepare, units, ready) == (run_, "paper")
+    assert next_unit(to_prepare, units, ready) is None
+    ready.add(walk)
+    assert [next_unit(to_prepare, units, ready) for _ in range(3)] == [(walk, "improved"), (walk, "paper"), None]
+    assert units == []
+
+
 def _malloc_trim():
     import os
 

@@ -73,6 +73,7 @@ class Hull:
     inner_level: torch.Tensor
     inner_voxels: int
     _labels: torch.Tensor | None = field(default=None, repr=False)
+    _inner_labels: torch.Tensor | None = field(default=None, repr=False)
 
     @property
     def boundary_voxels(self) -> int:
@@ -120,8 +121,10 @@ class Hull:
         return self._labels
 
     def inner_labels(self) -> torch.Tensor:
-        """``(Ni,)`` component of each inner block (-1 if it cannot be attributed)."""
-        return attribute_inner(self)
+        """``(Ni,)`` component of each inner block (-1 if it cannot be attributed); computed once."""
+        if self._inner_labels is None:
+            self._inner_labels = attribute_inner(self)
+        return self._inner_labels
 
     def component_volumes(self) -> torch.Tensor:
         """``(K,)`` volume of each component (its boundary voxels plus the inner blocks it encloses), m^3."""
@@ -154,7 +157,8 @@ class Hull:
         i = self.inner_labels() == keep
         sizes = self.inner_block_sizes()[i].prod(-1)
         return Hull(self.grid, self.boundary_index[b], self.boundary_codes[b], self.inner_lo[i], self.inner_level[i],
-                    int(sizes.sum()), torch.zeros(int(b.sum()), dtype=torch.long))
+                    int(sizes.sum()), torch.zeros(int(b.sum()), dtype=torch.long),
+                    torch.zeros(int(i.sum()), dtype=torch.long))
 
     def to_mesh(self):
         """The outer surface of the boundary voxels as a trimesh (see :func:`boundary_mesh`)."""

@@ -827,10 +827,22 @@ def local_cluster(workers: int):
             os.environ["MALLOC_TRIM_THRESHOLD_"] = inherited
 
 
+def next_unit(to_prepare: list[Task], units: list[tuple[Task, str]], ready: set) -> tuple[Task, str | None] | None:
+    """What a free worker thread does next, taken out of the lists: ``(task, None)``, the first task still to
+    prepare (render and carve), while any is left; else ``(task, objective)``, the first fit in ``units`` (sorted
+    costliest first) whose task is in ``ready`` (prepared); None if nothing can start yet."""
+    if to_prepare:
+        return to_prepare.pop(0), None
+    pick = next((u for u in units if u[0] in ready), None)
+    if pick is not None:
+        units.remove(pick)
+    return pick
+
+
 def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
     try:
-        from dask.distributed import Client, as_completed, wait
+        from dask.distributed import Client, as_completed
     except ImportError:
         raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
     cluster = None
@@ -846,30 +858,43 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
     try:
         checkpoints = str(store.checkpoints.resolve()) if store is not None else None
-        # Each task is rendered and carved once (all first); its objectives are then fitted as tasks of their own,
-        # handed out here costliest first, one per worker thread as each frees up (longest-first list scheduling;
-        # left to itself the scheduler keeps a task's fits on the worker that holds its silhouettes).
+        # Each task is rendered and carved once (a "prepare"); its objectives are then fitted as tasks of their own.
+        # Both are handed out here, one per worker thread as each frees up: the prepares first, largest first, then
+        # the costliest fit whose task is prepared (longest-first list scheduling; left to itself the scheduler
+        # keeps a task's fits on the worker that holds its silhouettes). A thread with no fit ready waits for the
+        # next prepare to finish instead of for all of them.
         units = sorted(((t, o) for t in tasks for o in t.objectives), key=lambda u: -_fit_cost(config, *u))
-        prepared = {t: client.submit(_dask_prepare, config, t, threads, pure=False) for t in tasks}
-        wait(list(prepared.values()))  # the renders spread over the workers; a fit then never waits for one
+        to_prepare = sorted(tasks, key=lambda t: -frame_count(config, t.motion) * len(t.groups))
         slots = [a for a, w in client.scheduler_info()["workers"].items() for _ in range(max(1, w.get("nthreads", 1)))]
-        running, finished = {}, as_completed()
+        prepared, ready, running, finished = {}, set(), {}, as_completed()
 
-        def start(address):
-            task, objective = units.pop(0)
-            future = client.submit(_dask_fit, config, task, prepared[task], objective, checkpoints, threads,
-                                   pure=False, workers=[address], allow_other_workers=True)
+        def start(address) -> bool:
+            """Start the next unit on a free worker thread; False if none can start yet."""
+            pick = next_unit(to_prepare, units, ready)
+            if pick is None:
+                return False
+            task, objective = pick
+            if objective is None:
+                future = prepared[task] = client.submit(_dask_prepare, config, task, threads, pure=False,
+                                                        workers=[address], allow_other_workers=True)
+            else:
+                future = client.submit(_dask_fit, config, task, prepared[task], objective, checkpoints, threads,
+                                       pure=False, workers=[address], allow_other_workers=True)
             running[future] = (task, objective, address)
             finished.add(future)
+            return True
 
-        for address in slots[:len(units)]:
-            start(address)
+        idle = [a for a in slots if not start(a)]
         for future in finished:
             task, objective, address = running.pop(future)
-            keep(task, objective, future.result())
-            bar.update(frame_count(config, task.motion))
-            if units:
-                start(address)
+            if objective is None:  # a prepare: its result stays on its worker for the fits
+                if future.status == "error":
+                    future.result()  # raises the worker's error here
+                ready.add(task)
+            else:
+                keep(task, objective, future.result())
+                bar.update(frame_count(config, task.motion))
+            idle = [a for a in idle + [address] if not start(a)]
     finally:
         client.close()
         if cluster is not None:
