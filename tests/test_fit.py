@@ -13,6 +13,7 @@ from torchcap.cli import main
 from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
                           make_targets)
 from torchcap.distances import axis_distance, segment_sdf, surface_distance
+from torchcap.errors import TorchcapError
 from torchcap.grid import VoxelGrid
 from torchcap.io import read_poses
 from torchcap.metrics import posture_error
@@ -138,6 +139,23 @@ def test_capture_starts_from_standing_then_previous_result(walk):
     # the standing start differs from the truth: the fit did not start from it
     assert float(posture_error(body, poses[:1], expected0)[0]) > 50
     assert float(posture_error(body, poses[2:3], result.poses[2])[0]) < 40
+
+
+def test_capture_of_rows_that_end_early(walk):
+    """Two rows, one a sequence of one frame: the other row's fit is the one it gets alone, the ended row's later
+    frames are NaN, and a frame's rows must be a subset of the frame before's."""
+    body, poses, rig, sil, hulls = walk
+    config = FitConfig(max_iterations=30, max_iterations_first=100)
+    both = [(None, make_targets([hulls[0], hulls[2]])), (torch.tensor([1]), make_targets([hulls[4]]))]
+    result = capture(body, iter(both), torch.tensor([0.0, 0.1]), config)
+    alone = capture(body, iter([make_targets([hulls[2]]), make_targets([hulls[4]])]), 0.1, config)
+    assert torch.equal(result.poses[:, 1], alone.poses[:, 0]) and torch.equal(result.iterations[:, 1], alone.iterations[:, 0])
+    assert torch.isnan(result.poses[1, 0]).all() and result.iterations[1, 0] == 0 and torch.isfinite(result.poses[0]).all()
+    with pytest.raises(TorchcapError, match="every row"):
+        capture(body, iter([(torch.tensor([1]), make_targets([hulls[0]]))]), 0.0, config)
+    with pytest.raises(TorchcapError, match="among the rows"):
+        capture(body, iter([both[0], (torch.tensor([1]), make_targets([hulls[4]])),
+                            (torch.tensor([0]), make_targets([hulls[4]]))]), 0.0, config)
 
 
 def test_candidates_keep_each_rows_lowest_objective(walk):

@@ -284,6 +284,62 @@ def test_nearest_field_segment_equals_argmin_of_lattice_distances(dummy):
         assert (fast == slow.argmin(-1)).float().mean() > 0.999
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_pruned_assignment_is_the_dense_one_to_the_last_bit(dummy, seed):
+    """``nearest_field_segment`` interpolates only the (point, segment) pairs that can be nearest; over random
+    postures, points near the surface and far from it (up to 1.5 m: beyond some or every lattice box), points
+    exactly on a box face and points reached through a pair beyond its box, it chooses exactly the segments of
+    interpolating every pair, in both dtypes."""
+    from torchcap.mesh_distances import nearest_field_segment_dense
+
+    gen = torch.Generator().manual_seed(100 + seed)
+    noise = (0.01, 0.05, 0.15, 0.3, 0.02, 0.08)[seed]
+    pose, _, points = _posed_points(dummy, 20 + seed, n=2500, spread=1.2, noise=noise)
+    far = 1.5 * (torch.rand(400, 3, generator=gen, dtype=torch.float64) - 0.5) + pose[0, :3]
+    sk = dummy(pose)
+    local = to_local_rows(torch.cat([points, far]), torch.zeros(len(points) + 400, dtype=torch.long), sk)
+    # some points exactly on a face of one of the segments' lattice boxes, in that segment's frame
+    fields = dummy.fields
+    j = torch.randint(0, 15, (300,), generator=gen)
+    top = fields.origin + fields.spacing * (fields.shape - 1).to(torch.float64)
+    axis = torch.randint(0, 3, (300,), generator=gen)
+    side = torch.randint(0, 2, (300,), generator=gen).bool()
+    face = torch.where(side, top[j, axis], fields.origin[j, axis])
+    local[torch.arange(300), j, axis] = face
+    reached_beyond = 0
+    for dtype in (torch.float64, torch.float32):
+        x = local.to(dtype)
+        fast, dense = nearest_field_segment(fields, x), nearest_field_segment_dense(fields, x)
+        assert torch.equal(fast, dense)
+        slow = field_sq_distance_all(fields, x)
+        g = (x - fields.origin.to(dtype)) / fields.spacing
+        beyond = ((g < 0) | (g > (fields.shape - 1).to(dtype))).any(-1)  # (P, J)
+        reached_beyond += int(beyond.gather(1, fast[:, None]).sum())
+        assert (slow.gather(1, fast[:, None])[:, 0] <= slow.amin(-1) * (1 + 1e-5) + 1e-12).all()
+    if seed >= 2:
+        assert reached_beyond > 0  # the second stage was needed and taken
+
+
+def test_boundary_floor_bounds_every_value_on_the_lattice_boxes(dummy):
+    """No value interpolated on a segment's lattice box (the projection of every point beyond it) is below its
+    floor: random points on all six faces of every box, by the reference interpolation."""
+    from torchcap.mesh_distances import _boundary_floor
+
+    fields = dummy.fields
+    gen = torch.Generator().manual_seed(5)
+    for dtype in (torch.float64, torch.float32):
+        floor = _boundary_floor(fields, dtype)
+        assert floor.shape == (15,) and (floor > 0.1).all()  # the lattices reach FIELD_MARGIN beyond their patches
+        for j in range(15):
+            lo = fields.origin[j]
+            hi = lo + fields.spacing * (fields.shape[j] - 1).to(torch.float64)
+            p = lo + (hi - lo) * torch.rand(3000, 3, generator=gen, dtype=torch.float64)
+            axis = torch.arange(3000) % 3
+            p[torch.arange(3000), axis] = torch.where(torch.arange(3000) % 2 == 0, lo[axis], hi[axis])
+            values = field_sq_distance(fields, p.to(dtype), torch.full((3000,), j))
+            assert (values.clamp_min(0).sqrt() >= floor[j]).all()
+
+
 def test_kernel_benchmark_runs():
     from torchcap.bench import bench_kernels
 

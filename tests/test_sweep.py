@@ -250,6 +250,8 @@ frames = "0:9"
 [fit]
 max_iterations = 40
 max_iterations_first = 120
+[run]
+rows_per_task = 1  # one fit per motion (no joint batch): the walk is written before the gymnastics starts
 """
 
 
@@ -287,6 +289,73 @@ def test_killed_sweep_resumes_and_loses_nothing(tmp_path):
     assert not list((out / "checkpoints").glob("*.pt"))
 
 
+JOINT = """
+motions = ["walk", "gymnastics", "run"]
+rigs = ["P1+top"]
+voxel_mm = [50]
+frames = "0:4"
+[fit]
+objective = ["paper", "axis"]
+max_iterations = 40
+max_iterations_first = 120
+"""
+
+
+@pytest.mark.parametrize("body", ["simple", "mesh"])
+def test_joint_batches_give_each_motion_its_own_numbers(tmp_path, body):
+    """The paper's and the axis objective fit every motion's rows in one batch (JOINT_OBJECTIVES): to the last
+    bit what each motion's fit gives alone. Motions of different lengths: the run's rows leave after 2 frames."""
+    from torchcap.sweep import JOINT_OBJECTIVES, Unit, fit_unit, plan, prepare_task, units_of
+
+    assert set(JOINT_OBJECTIVES) == {"paper", "axis"}
+    text = JOINT.replace('motions = [', f'body = "{body}"\nmotions = [')
+    if body == "mesh":
+        text = text.replace('voxel_mm = [50]', 'voxel_mm = [45]').replace('"paper", "axis"', '"paper"')
+    config = load_config(write(tmp_path, text))
+    tasks = plan(config)
+    prepared = [prepare_task(config, t) for t in tasks]
+    run_ = prepared[2]  # the run: 2 frames
+    run_.masks, run_.poses, run_.volumes, run_.frame_ids = run_.masks[:2], run_.poses[:2], run_.volumes[:2], [0, 1]
+    run_.hulls, run_.fit_hulls = ({g: hs[:2] for g, hs in d.items()} for d in (run_.hulls, run_.fit_hulls))
+    for unit in units_of(config, tasks):
+        assert len(unit.tasks) == 3
+        joint = fit_unit(config, unit, prepared)
+        for task, p, table in zip(tasks, prepared, joint):
+            alone = fit_unit(config, Unit((task,), unit.objective), [p])[0]
+            assert len(table) == len(p.frame_ids) and table["frame"].tolist() == p.frame_ids
+            cols = [c for c in table.columns if c != "fit_ms"]
+            assert table[cols].equals(alone[cols]), (body, unit.objective, task.motion)
+
+
+def test_joint_unit_resumes_from_its_checkpoint(tmp_path):
+    """A joint unit cut short after two frames continues from its checkpoint with the numbers of a run that was
+    not interrupted."""
+    from torchcap.sweep import fit_unit, plan, prepare_task, units_of
+
+    config = load_config(write(tmp_path, JOINT.replace('"paper", "axis"', '"paper"')))
+    tasks = plan(config)
+    prepared = [prepare_task(config, t) for t in tasks]
+    unit = units_of(config, tasks)[0]
+    fresh = fit_unit(config, unit, prepared)
+    (tmp_path / "ck").mkdir()
+    frames = []
+
+    def stop(n):
+        frames.append(n)
+        if len(frames) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit_unit(config, unit, prepared, tmp_path / "ck", progress=stop)
+    assert frames == [3, 3] and len(list((tmp_path / "ck").glob("joint-paper-*.pt"))) == 1
+    counted = []
+    resumed = fit_unit(config, unit, prepared, tmp_path / "ck", progress=counted.append)
+    assert counted == [6, 3, 3]  # the two frames done (three motions each), then the two left
+    for a, b in zip(resumed, fresh):
+        cols = [c for c in a.columns if c != "fit_ms"]
+        assert a[cols].equals(b[cols])
+
+
 def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     config = write(tmp_path, SMALL.replace("[fit]", "[run]\nrows_per_task = 1\n[fit]"))
@@ -300,20 +369,38 @@ def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
 
 
 def test_dask_hands_out_prepares_then_the_costliest_ready_fit():
-    from torchcap.sweep import Task, next_unit
+    from torchcap.sweep import Task, Unit, next_unit
 
     walk, run_ = Task("walk", (("P1+top", 50.0),), ("paper", "improved")), Task("run", (("P1+top", 50.0),), ("paper",))
     to_prepare, ready = [run_, walk], set()
-    units = [(walk, "improved"), (run_, "paper"), (walk, "paper")]  # costliest first
-    assert next_unit(to_prepare, units, ready) == (run_, None)
-    assert next_unit(to_prepare, units, ready) == (walk, None) and to_prepare == []
+    joint, walk_improved, run_paper = Unit((walk, run_), "paper"), Unit((walk,), "improved"), Unit((run_,), "paper")
+    units = [joint, walk_improved, run_paper]  # costliest first
+    assert next_unit(to_prepare, units, ready) == run_
+    assert next_unit(to_prepare, units, ready) == walk and to_prepare == []
     assert next_unit(to_prepare, units, ready) is None  # nothing prepared yet: the thread waits
-    ready.add(run_)  # run's prepare finished first: its fit starts although walk's fits cost more
-    assert next_unit(to_prepare, units, ready) == (run_, "paper")
+    ready.add(run_)  # run's prepare finished first: its own fit starts, the joint one needs walk too
+    assert next_unit(to_prepare, units, ready) == run_paper
     assert next_unit(to_prepare, units, ready) is None
     ready.add(walk)
-    assert [next_unit(to_prepare, units, ready) for _ in range(3)] == [(walk, "improved"), (walk, "paper"), None]
+    assert [next_unit(to_prepare, units, ready) for _ in range(3)] == [joint, walk_improved, None]
     assert units == []
+
+
+def test_units_batch_the_motions_of_the_joint_objectives():
+    from torchcap.sweep import Unit, parse_config, plan, units_of
+
+    raw = {"motions": ["walk", "run", "gymnastics"], "rigs": ["P1+top"], "voxel_mm": [50, 35],
+           "fit": {"objective": ["paper", "improved", "axis"]}}
+    config = parse_config(raw)
+    tasks = plan(config)
+    assert [t.motion for t in tasks] == ["walk", "run", "gymnastics"]
+    assert units_of(config, tasks) == [Unit(tuple(tasks), "paper")] + [Unit((t,), "improved") for t in tasks] \
+        + [Unit(tuple(tasks), "axis")]
+    config = parse_config({**raw, "run": {"rows_per_task": 4}})  # 2 rows per task: two tasks per batch at most
+    tasks = plan(config)
+    assert [u.tasks for u in units_of(config, tasks) if u.objective == "paper"] == [tuple(tasks[:2]), (tasks[2],)]
+    keys = {u.key(config) for u in units_of(config, tasks)}
+    assert len(keys) == 7 and tasks[2].key("paper", config) in keys  # a one-task unit keeps its task's checkpoint
 
 
 def _malloc_trim():

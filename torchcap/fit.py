@@ -758,26 +758,33 @@ def hull_centroid(targets: FitTargets) -> torch.Tensor:
     return (targets.points * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp_min(1)
 
 
-def initial_posture(body: SimpleDummy, targets: FitTargets, heading: float) -> torch.Tensor:
-    """The standard standing posture at each hull's centroid, facing ``heading`` (radians): ``(B, 32)``.
+def initial_posture(body: SimpleDummy, targets: FitTargets, heading) -> torch.Tensor:
+    """The standard standing posture at each hull's centroid, facing ``heading`` (radians; one for every row,
+    or a ``(B,)`` tensor, one per row): ``(B, 32)``.
 
     The standing dummy's own boundary-like centroid (its surface samples' mean) is
     placed on the hull's centroid.
     """
-    stand = body.standing_pose(heading=heading)[None]
-    sk = body(stand)
-    samples = surface_samples(body, 48)
-    pts = torch.einsum("bjck,jmk->bjmc", sk.frames, samples) + sk.starts[:, :, None]
-    own = pts.reshape(-1, 3).mean(0)
     centre = hull_centroid(targets)
-    poses = stand.repeat(centre.shape[0], 1)
+    headings = heading.tolist() if isinstance(heading, torch.Tensor) else [float(heading)] * centre.shape[0]
+    samples = surface_samples(body, 48)
+    placed = {}
+    for h in dict.fromkeys(headings):
+        stand = body.standing_pose(heading=h)[None]
+        sk = body(stand)
+        pts = torch.einsum("bjck,jmk->bjmc", sk.frames, samples) + sk.starts[:, :, None]
+        placed[h] = (stand, pts.reshape(-1, 3).mean(0))
+    stand = torch.cat([placed[h][0] for h in headings])
+    own = torch.stack([placed[h][1] for h in headings])
+    poses = stand.clone()
     poses[:, 0:3] = poses[:, 0:3] + (centre - own)
     return poses
 
 
 @dataclass
 class CaptureResult:
-    """Motion capture of ``T`` frames for ``B`` rows."""
+    """Motion capture of ``T`` frames for ``B`` rows (NaN postures and D, 0 iterations, for the frames a row
+    does not have: see :func:`capture`)."""
 
     poses: torch.Tensor  # (T, B, 32)
     starts: torch.Tensor  # (T, B, 32): the posture each frame's fit started from
@@ -786,34 +793,70 @@ class CaptureResult:
     fit_ms: list[float] = field(default_factory=list)  # (T,) wall time of each frame's batched fit
 
 
-def capture(body: SimpleDummy, frames, heading: float, config: FitConfig = FitConfig(), progress=None,
+def capture(body: SimpleDummy, frames, heading, config: FitConfig = FitConfig(), progress=None,
             previous: torch.Tensor | None = None, before: torch.Tensor | None = None) -> CaptureResult:
     """Track a sequence: ``frames`` yields the :class:`FitTargets` of frames 0, 1, ... (rows aligned).
 
+    The rows may be sequences of different lengths (several motions in one batch): a frame is then yielded as
+    ``(rows, targets)``, the ascending indices ``(R,)`` of the rows it holds, each among the rows of the frame
+    before, and their targets. With the paper's and the axis objective a row's fit does not depend on the
+    other rows of its batch: it is the same, to the last bit, as when fitted alone (tested; the sweeps batch
+    motions on it). With the improved objective it may differ in the last bits.
+
     Args:
-        frames: an iterable of per-frame targets (built from that frame's hulls and silhouettes only).
-        heading: the subject's initial heading (radians), the one prior the paper allows.
+        frames: an iterable of per-frame targets (built from that frame's hulls and silhouettes only); the
+            first frame holds every row unless ``previous`` is given.
+        heading: the subject's initial heading (radians), the one prior the paper allows; a ``(B,)`` tensor
+            gives one per row.
         progress: optional callable ``(frame_index, result: FitResult, fit_ms) -> None`` run after each
-            frame (the command line writes each frame's result as soon as it exists).
+            frame (the command line writes each frame's result as soon as it exists); ``result`` holds the
+            frame's rows only.
         previous: ``(B, 32)`` fitted postures of the frame before the first one yielded, to continue an
             interrupted capture; None starts from the standing posture (frame 0).
         before: the fitted postures of the frame before ``previous`` (for ``config.predict``).
     """
     poses, starts, Ds, its, ms = [], [], [], [], []
-    for t, targets in enumerate(frames):
-        start = initial_posture(body, targets, heading) if previous is None else previous
+    held = None if previous is None else torch.arange(previous.shape[0])  # the rows of the frame before
+    for t, item in enumerate(frames):
+        rows, targets = item if isinstance(item, tuple) else (None, item)
+        if rows is None:
+            rows = held if held is not None else torch.arange(targets.valid.shape[0])
+        rows = torch.as_tensor(rows, dtype=torch.long)
+        _check_rows(rows, held, targets.valid.shape[0])
+        if previous is None:
+            start = initial_posture(body, targets, heading[rows] if isinstance(heading, torch.Tensor) else heading)
+            last = earlier = None
+        else:
+            last, earlier = previous[rows], None if before is None else before[rows]
+            start = last
         t0 = time.perf_counter()
-        result = fit_candidates(body, _candidates(body, start, previous, before, config), targets, config,
-                                first=previous is None)
-        before = previous
+        result = fit_candidates(body, _candidates(body, start, last, earlier, config), targets, config,
+                                first=last is None)
         ms.append(1000 * (time.perf_counter() - t0))
-        starts.append(start)
-        poses.append(result.poses)
-        Ds.append(result.objective_D)
-        its.append(result.iterations)
-        previous = result.poses
+        size = len(rows) if previous is None else previous.shape[0]
+        frame = {}
+        for key, value in (("poses", result.poses), ("start", start), ("D", result.objective_D),
+                           ("iterations", result.iterations)):
+            frame[key] = torch.full((size,) + value.shape[1:], 0 if key == "iterations" else float("nan"),
+                                    dtype=value.dtype).index_copy_(0, rows, value)
+        starts.append(frame["start"])
+        poses.append(frame["poses"])
+        Ds.append(frame["D"])
+        its.append(frame["iterations"])
+        before, previous, held = previous, frame["poses"], rows
         if progress is not None:
             progress(t, result, ms[-1])
     if not poses:
         raise TorchcapError("capture got no frames")
     return CaptureResult(torch.stack(poses), torch.stack(starts), torch.stack(Ds), torch.stack(its), ms)
+
+
+def _check_rows(rows: torch.Tensor, held: torch.Tensor | None, n_targets: int) -> None:
+    """The rows ``(R,)`` of a frame of :func:`capture`: one per target row, ascending, all of the first frame's,
+    and among the rows ``held`` by the frame before."""
+    if len(rows) != n_targets:
+        raise TorchcapError(f"a frame names {len(rows)} rows for {n_targets} rows of targets")
+    if held is None and not torch.equal(rows, torch.arange(n_targets)):
+        raise TorchcapError("the first frame of a capture must hold every row")
+    if len(rows) and (bool((rows.diff() <= 0).any()) or held is not None and not bool(torch.isin(rows, held).all())):
+        raise TorchcapError("a frame's rows must be ascending and among the rows of the frame before")

@@ -274,23 +274,90 @@ def nearest_field_segment(fields: PatchFields, local: torch.Tensor) -> torch.Ten
     """``field_sq_distance_all(fields, local).argmin(-1)``: the segment ``(P,)`` whose patch is nearest by the
     lattices, for points ``(P, J, 3)`` given in every segment's frame (no gradient).
 
-    The same interpolation, arranged for speed: the lattices are stored with their axes reversed, so the
-    points go to ``grid_sample`` as they are, in one affine map, and the segments are compared by distance.
+    The values of :func:`nearest_field_segment_dense`, to the last bit, for the (point, segment) pairs that can
+    be nearest only. A point's segments are compared by a distance: the root of the value interpolated at the
+    point's projection onto the segment's lattice box, plus the distance to the box. About a sixth of the pairs
+    have the point inside the box; those are interpolated first. Beyond a box the projection lies on its
+    boundary, where no value is below :func:`_boundary_floor`, so such a pair is interpolated only if that floor
+    plus the distance to the box does not exceed the point's best distance so far (every pair of a point that
+    is inside no box). The pairs left out can be neither nearest nor tied with it.
     """
-    dt = local.dtype
-    vol, scale, shift, top, metres = _sampling(fields, dt)
-    g = torch.addcmul(shift, local.transpose(0, 1), scale)  # (J, P, 3) grid coordinates
+    clamped, outside = _grid_coordinates(fields, local)
+    vol = _sampling(fields, local.dtype)[0]
+    key = torch.full_like(outside, float("inf"))  # (P, J)
+    inside = outside == 0
+    _sample_pairs(vol, clamped, outside, inside, key)
+    floor = _boundary_floor(fields, local.dtype)  # (J,)
+    best = key.amin(1)
+    far = (best >= floor.min()).nonzero()[:, 0]  # the points a pair beyond its box may beat (usually none)
+    if len(far):
+        maybe = torch.zeros_like(inside)
+        maybe[far] = ~inside[far] & (outside[far] + floor <= best[far, None])
+        _sample_pairs(vol, clamped, outside, maybe, key)
+    return key.min(1).indices  # (several times faster than argmin(1) here)
+
+
+def nearest_field_segment_dense(fields: PatchFields, local: torch.Tensor) -> torch.Tensor:
+    """:func:`nearest_field_segment` interpolating every (point, segment) pair, in one ``grid_sample`` over the
+    padded lattices (the reference its pruning is tested against)."""
+    clamped, outside = _grid_coordinates(fields, local)
+    sq = torch.nn.functional.grid_sample(_sampling(fields, local.dtype)[0], clamped.transpose(0, 1)[:, None, None],
+                                         mode="bilinear", padding_mode="border", align_corners=True)[:, 0, 0, 0]
+    return (sq.T.clamp_min(0).sqrt() + outside).min(1).indices
+
+
+def _grid_coordinates(fields: PatchFields, local: torch.Tensor):
+    """Points ``(P, J, 3)`` in every segment's frame as ``grid_sample`` coordinates in that segment's lattice,
+    projected onto the lattice's box, ``(P, J, 3)``, and their distance (m) to the box ``(P, J)``, 0 inside.
+
+    The lattices are stored with their axes reversed (:func:`_sampling`), so the points go to ``grid_sample``
+    as they are, in one affine map."""
+    _, scale, shift, top, metres = _sampling(fields, local.dtype)
+    g = torch.addcmul(shift, local, scale)  # (P, J, 3) grid coordinates
     clamped = torch.clamp(g, min=-torch.ones_like(top), max=top)
-    outside = ((g - clamped).square_() @ metres.square()).sqrt_()  # (J, P) beyond the lattice, metres
-    sq = torch.nn.functional.grid_sample(vol, clamped[:, None, None], mode="bilinear", padding_mode="border",
-                                         align_corners=True)[:, 0, 0, 0]  # (J, P)
-    return (sq.clamp_min(0).sqrt() + outside).min(0).indices  # (several times faster than argmin(0) here)
+    return clamped, ((g - clamped).square_() @ metres.square()).sqrt_()
+
+
+def _sample_pairs(vol, clamped, outside, pairs, key) -> None:
+    """Write into ``key`` ``(P, J)``, at the ``pairs`` ``(P, J)`` (booleans), the distance :func:`nearest_field_segment`
+    compares: one ``grid_sample`` per segment, on its lattice ``vol[j]`` at its pairs' coordinates ``clamped``
+    ``(P, J, 3)`` (the sampler computes each point on its own: a subset of points gets the same values)."""
+    which = pairs.T.nonzero()  # (K, 2): segment, point; by segment
+    if len(which) == 0:
+        return
+    flat = which[:, 1] * pairs.shape[1] + which[:, 0]
+    counts = pairs.sum(0).tolist()
+    coords = clamped.reshape(-1, 3).index_select(0, flat).split(counts)
+    sq = torch.cat([torch.nn.functional.grid_sample(vol[j:j + 1], part[None, None, None], mode="bilinear",
+                                                    padding_mode="border", align_corners=True).reshape(-1)
+                    for j, part in enumerate(coords) if counts[j]])
+    key.view(-1).index_copy_(0, flat, sq.clamp_min(0).sqrt() + outside.view(-1).index_select(0, flat))
+
+
+#: How far below its boundary nodes' least distance :func:`_boundary_floor` puts a lattice's floor: far more than
+#: any rounding of the interpolation (float32's 1e-7 relative) could take a value on the boundary below it.
+BOUNDARY_SLACK = 0.99
+
+
+def _boundary_floor(fields: PatchFields, dtype: torch.dtype) -> torch.Tensor:
+    """``(J,)`` a lower bound of the distance (m) to its patch of any point on a segment's lattice box:
+    ``BOUNDARY_SLACK`` times the root of the least value on the lattice's six faces (cached per dtype). A point
+    on a face is interpolated from that face's nodes alone."""
+    cache = fields.__dict__.setdefault("_boundary_floor", {})
+    if dtype not in cache:
+        floors = []
+        for n, shape in zip(fields.offset.tolist(), fields.shape.tolist()):
+            values = fields.sq[n:n + shape[0] * shape[1] * shape[2]].reshape(shape)
+            faces = [values.select(axis, end) for axis in range(3) for end in (0, -1)]
+            floors.append(min(float(f.min()) for f in faces))
+        cache[dtype] = (BOUNDARY_SLACK * torch.tensor(floors, dtype=torch.float64).clamp_min(0).sqrt()).to(dtype)
+    return cache[dtype]
 
 
 def _sampling(fields: PatchFields, dtype: torch.dtype):
     """What :func:`nearest_field_segment` needs, cached per dtype: the padded lattices with reversed axes
-    ``(J, 1, Z, Y, X)``, the affine map from local points to grid coordinates (``(J, 1, 3)`` scale and shift),
-    each lattice's upper corner in grid coordinates ``(J, 1, 3)`` and the metres per grid unit ``(3,)``."""
+    ``(J, 1, Z, Y, X)``, the affine map from local points to grid coordinates (``(J, 3)`` scale and shift),
+    each lattice's upper corner in grid coordinates ``(J, 3)`` and the metres per grid unit ``(3,)``."""
     cache = fields.__dict__.setdefault("_sampling", {})
     if dtype not in cache:
         vol = fields.volumes(dtype).permute(0, 1, 4, 3, 2).contiguous()
@@ -299,7 +366,7 @@ def _sampling(fields: PatchFields, dtype: torch.dtype):
         scale = (1 / unit).expand(fields.origin.shape)
         shift = -fields.origin / unit - 1
         top = 2 * (fields.shape - 1).to(torch.float64) / size - 1
-        cache[dtype] = (vol, scale[:, None].to(dtype), shift[:, None].to(dtype), top[:, None].to(dtype), unit.to(dtype))
+        cache[dtype] = (vol, scale.to(dtype), shift.to(dtype), top.to(dtype), unit.to(dtype))
     return cache[dtype]
 
 

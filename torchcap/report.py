@@ -267,9 +267,14 @@ def _skeleton(body, poses: np.ndarray):
 
 
 def _draw(ax, starts, ends, radii, color, view):
-    a, b = view
-    for s, e, r in zip(starts, ends, radii):
-        ax.plot([s[a], e[a]], [s[2], e[2]], color=color, lw=max(1.5, 60 * r), alpha=0.55, solid_capstyle="round")
+    """The segments' axes in the plane of axis ``view[0]`` and z, as one collection (one artist per segment
+    drew a third of a report's time)."""
+    from matplotlib.collections import LineCollection
+
+    a = view[0]
+    lines = np.stack([np.stack([starts[:, a], starts[:, 2]], -1), np.stack([ends[:, a], ends[:, 2]], -1)], 1)
+    ax.add_collection(LineCollection(lines, colors=color, linewidths=np.maximum(1.5, 60 * radii), alpha=0.55,
+                                     capstyle="round"))
 
 
 def _overlay_section(out, plt, motion, objective, group, body_name):

@@ -21,13 +21,16 @@ A config (all keys but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
 
 Work is planned as *tasks*: one motion, a batch of (rig, voxel) groups (all of
 the motion's by default) and the objectives still to run for them. A task
-renders each rig once, carves every (rig, voxel) group, then fits every row of
-an objective together, frame by frame. When an objective of a task finishes,
-its rows are written atomically to ``DIR/groups/``; ``results.csv``,
-``parts.csv`` and ``poses.csv`` are rebuilt from those files. A task in
-progress also keeps a per-frame checkpoint in ``DIR/checkpoints/``, so an
-interrupted sweep, rerun with the same command, skips what is done and
-continues the task from its last finished frame.
+renders each rig once and carves every (rig, voxel) group. Its rows are then
+fitted frame by frame in *units* (:func:`units_of`), one objective each: with
+the paper's and the axis objective the rows of every task, all motions, in one
+batch (up to ``rows_per_task`` rows), since their fits do not depend on the
+rows batched with them (:data:`JOINT_OBJECTIVES`); with the improved objective
+the rows of one task. When a unit finishes, its rows are written atomically to
+``DIR/groups/``; ``results.csv``, ``parts.csv`` and ``poses.csv`` are rebuilt
+from those files. A unit in progress also keeps a per-frame checkpoint in
+``DIR/checkpoints/``, so an interrupted sweep, rerun with the same command,
+skips what is done and continues the unit from its last finished frame.
 
 Determinism: a row's float32 rounding may depend on the rows it is batched
 with, so the plan is a pure function of the config and of what is already
@@ -345,6 +348,51 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
     return tasks
 
 
+#: The objectives whose fit of a row does not depend on the other rows of its batch, to the last bit (tested
+#: for both bodies): a sweep fits the rows of all its motions in one batch for them (:func:`units_of`), which
+#: shares each step's fixed costs among more rows (the mesh dummy's four Tables 4-7 sequences, 5 frames each:
+#: 22.6 s in one batch against 35.8 s one motion at a time; the simple dummy's three: 15.3 s against 21.3 s).
+#: The improved objective does not qualify: its silhouette term's gradient comes out of matrix products
+#: whose sums are rounded differently for other batch sizes.
+JOINT_OBJECTIVES = ("paper", "axis")
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One batched fit: one objective for the rows of one or more tasks (motions of different lengths)."""
+
+    tasks: tuple[Task, ...]
+    objective: str
+
+    def key(self, config: SweepConfig) -> str:
+        """File stem of its checkpoint: its task's :meth:`Task.key` for one task."""
+        if len(self.tasks) == 1:
+            return self.tasks[0].key(self.objective, config)
+        text = json.dumps([t.key(self.objective, config) for t in self.tasks])
+        return f"joint-{self.objective}-{hashlib.sha1(text.encode()).hexdigest()[:12]}"
+
+
+def units_of(config: SweepConfig, tasks: list[Task]) -> list[Unit]:
+    """The fits of ``tasks``: for a :data:`JOINT_OBJECTIVES` objective the tasks in batches of up to
+    ``rows_per_task`` rows (all of them if unset), one task per fit otherwise."""
+    units = []
+    for objective in config.objectives:
+        mine = [t for t in tasks if objective in t.objectives]
+        if objective not in JOINT_OBJECTIVES:
+            units += [Unit((t,), objective) for t in mine]
+            continue
+        batch: list[Task] = []
+        for task in mine:
+            rows = sum(len(t.groups) for t in batch) + len(task.groups)
+            if batch and config.rows_per_task and rows > config.rows_per_task:
+                units.append(Unit(tuple(batch), objective))
+                batch = []
+            batch.append(task)
+        if batch:
+            units.append(Unit(tuple(batch), objective))
+    return units
+
+
 def frame_count(config: SweepConfig, motion_name: str) -> int:
     """Frames of ``motion_name`` that the sweep fits."""
     return len(_frame_ids(config.frames, motion_length(config.body, motion_name)))
@@ -397,6 +445,19 @@ def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
     return out
 
 
+def _stack_masks(masks: list[torch.Tensor]) -> torch.Tensor:
+    """Several tasks' ``(R_i, C_i, H_i, W_i)`` silhouettes of one frame as one ``(sum R_i, C, H, W)`` (zero padded)."""
+    if len(masks) == 1:
+        return masks[0]
+    c, h, w = (max(m.shape[k] for m in masks) for k in (1, 2, 3))
+    out = torch.zeros(sum(m.shape[0] for m in masks), c, h, w, dtype=torch.bool)
+    r = 0
+    for m in masks:
+        out[r:r + m.shape[0], :m.shape[1], :m.shape[2], :m.shape[3]] = m
+        r += m.shape[0]
+    return out
+
+
 @dataclass
 class Prepared:
     """What every objective of a task fits to: the true postures, the rigs, silhouettes and hulls, and the
@@ -436,14 +497,19 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
 def fit_task(config: SweepConfig, task: Task, prepared: Prepared, objective: str,
              checkpoints: str | Path | None = None, progress=None, body=None) -> pd.DataFrame:
     """Fit one task's prepared frames with one objective; returns its wide DataFrame."""
+    return fit_unit(config, Unit((task,), objective), [prepared], checkpoints, progress, body)[0]
+
+
+def fit_unit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | Path | None = None,
+             progress=None, body=None) -> list[pd.DataFrame]:
+    """Fit the prepared frames of a unit's tasks (``prepared`` in the same order) in one batch; returns each
+    task's wide DataFrame."""
     from torchcap.bodies import make
 
     body = make(config.body) if body is None else body
-    p = prepared
-    fitted = _capture_task(config, task, objective, body, p.rigs, p.rig_names, p.masks, p.fit_hulls, p.frame_ids[0],
-                           checkpoints, progress)
-    return _rows(task, objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms, p.carve_ms,
-                 fitted)
+    fitted = _capture_unit(config, unit, body, prepared, checkpoints, progress)
+    return [_rows(task, unit.objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms,
+                  p.carve_ms, f) for task, p, f in zip(unit.tasks, prepared, fitted)]
 
 
 def run_task(config: SweepConfig, task: Task, checkpoints: str | Path | None = None,
@@ -505,59 +571,79 @@ def _carve_groups(config: SweepConfig, task: Task, rigs: dict, rig_names: list[s
     return hulls, carve_ms
 
 
-def _capture_task(config, task, objective, body, rigs, rig_names, masks, hulls, first_frame, checkpoints, progress):
-    """Batched capture of every group of the task with one objective, checkpointed per frame.
+def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoints, progress) -> list[dict]:
+    """Batched capture of every group of the unit's tasks with its objective, checkpointed per frame. The
+    rows are the tasks' groups in order; a task's rows leave the batch after its last frame.
 
-    Returns ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` and ``fit_ms (T,)`` (batched wall time).
+    Returns, per task, ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` of its ``B`` rows and its
+    ``fit_ms (T,)``, the batch's wall time per frame divided by the rows in the batch.
     """
     from torchcap.bodies import initial_heading
     from torchcap.cameras import RigBatch
     from torchcap.fit import capture, make_targets
 
-    n_frames = masks.shape[0]
-    view = [rig_names.index(r) for r, _ in task.groups]
+    tasks, objective = unit.tasks, unit.objective
+    lengths = [p.masks.shape[0] for p in prepared]
+    sizes = [len(t.groups) for t in tasks]
+    starts = [sum(sizes[:i]) for i in range(len(tasks))]
+    n_frames = max(lengths)
+    live = [[i for i in range(len(tasks)) if lengths[i] > f] for f in range(n_frames)]  # the tasks at each frame
+    rows = [torch.cat([torch.arange(starts[i], starts[i] + sizes[i]) for i in ids]) for ids in live]
     path = None
     empty = {"poses": [], "D": [], "iterations": [], "fit_ms": []}
     state = empty
     if checkpoints is not None and Path(checkpoints).is_dir():
-        path = Path(checkpoints) / f"{task.key(objective, config)}.pt"
+        path = Path(checkpoints) / f"{unit.key(config)}.pt"
         if path.is_file():
             try:
                 state = torch.load(path, weights_only=True)
-            except Exception:  # unreadable (cut short): the task starts again
+            except Exception:  # unreadable (cut short): the unit starts again
                 state = empty
     done = len(state["poses"])
     if progress is not None and done:
-        progress(done)
+        progress(sum(min(done, n) for n in lengths))
 
     def targets():  # the hulls are already what the fit sees (Prepared.fit_hulls)
         for f in range(done, n_frames):
-            hs = [hulls[g][f] for g in task.groups]
-            if objective == "improved":
-                batch = RigBatch.stack([rigs[r][f] for r in rig_names])
-                yield make_targets(hs, masks[f, :, :batch.n_cameras], batch, view, connected=False)
-            else:
-                yield make_targets(hs, connected=False)
+            hs = [prepared[i].fit_hulls[g][f] for i in live[f] for g in tasks[i].groups]
+            if objective != "improved":
+                yield rows[f], make_targets(hs, connected=False)
+                continue
+            names = [(i, r) for i in live[f] for r in prepared[i].rig_names]
+            batch = RigBatch.stack([prepared[i].rigs[r][f] for i, r in names])
+            masks = _stack_masks([prepared[i].masks[f] for i in live[f]])
+            view = [names.index((i, r)) for i in live[f] for r, _ in tasks[i].groups]
+            yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False)
 
-    def record(_t, result, ms):
-        state["poses"].append(result.poses)
-        state["D"].append(result.objective_D)
-        state["iterations"].append(result.iterations)
+    def record(t, result, ms):
+        f = done + t
+        full = {"poses": torch.full((sum(sizes), result.poses.shape[1]), float("nan"), dtype=result.poses.dtype),
+                "D": torch.full((sum(sizes),), float("nan"), dtype=result.objective_D.dtype),
+                "iterations": torch.zeros(sum(sizes), dtype=result.iterations.dtype)}
+        for key, value in (("poses", result.poses), ("D", result.objective_D), ("iterations", result.iterations)):
+            state[key].append(full[key].index_copy_(0, rows[f], value))
         state["fit_ms"].append(ms)
         if path is not None:
             tmp = path.with_suffix(".tmp")
             torch.save(state, tmp)
             os.replace(tmp, path)
         if progress is not None:
-            progress(1)
+            progress(len(live[f]))
 
     if done < n_frames:
         previous = state["poses"][-1] if done else None
         before = state["poses"][-2] if done > 1 else None
-        capture(body, targets(), initial_heading(config.body, task.motion, first_frame), config.fit_config(objective),
-                progress=record, previous=previous, before=before)
-    return {"poses": torch.stack(state["poses"]), "D": torch.stack(state["D"]),
-            "iterations": torch.stack(state["iterations"]), "fit_ms": list(state["fit_ms"])}
+        heading = torch.cat([torch.full((sizes[i],), initial_heading(config.body, t.motion, p.frame_ids[0]),
+                                        dtype=torch.float64) for i, (t, p) in enumerate(zip(tasks, prepared))])
+        capture(body, targets(), heading, config.fit_config(objective), progress=record, previous=previous,
+                before=before)
+    out = []
+    for i in range(len(tasks)):
+        n, cols = lengths[i], slice(starts[i], starts[i] + sizes[i])
+        out.append({"poses": torch.stack(state["poses"][:n])[:, cols], "D": torch.stack(state["D"][:n])[:, cols],
+                    "iterations": torch.stack(state["iterations"][:n])[:, cols],
+                    "fit_ms": [ms / len(rows[f]) for f, ms in enumerate(state["fit_ms"][:n])]})
+    return out
 
 
 def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms, fitted) -> pd.DataFrame:
@@ -571,7 +657,6 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
 
     body_name = name_of(body)
 
-    rows = len(task.groups)
     tables = []
     for b, (spec, voxel) in enumerate(task.groups):
         recovered = fitted["poses"][:, b]
@@ -588,7 +673,7 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
             "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
             "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
             "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],
-            "fit_ms": [ms / rows for ms in fitted["fit_ms"]],
+            "fit_ms": fitted["fit_ms"],
         })
         if body_name == "mesh":
             table.insert(table.columns.get_loc("posture_error_mm") + 1, "vertex_error_mm",
@@ -763,11 +848,7 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
 
     try:
         if scheduler is None and workers is None:
-            for task in tasks:
-                bar.set_postfix_str(f"{task.motion}: {len(task.groups)} rows", refresh=False)
-                outputs = run_task(config, task, store.checkpoints if store else None, progress=bar.update)
-                for objective, table in outputs.items():
-                    keep(task, objective, table)
+            _run_serial(config, tasks, store, bar, keep)
         else:
             _run_dask(config, tasks, store, scheduler, workers, bar, keep)
     finally:
@@ -779,21 +860,58 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
     return _ordered(pd.concat(finished, ignore_index=True), config)
 
 
+def _run_serial(config, tasks, store, bar, keep) -> None:
+    """Run the units in this process, each task prepared (rendered and carved) when a unit first needs it and
+    let go after the last unit that does."""
+    from torchcap.bodies import make
+
+    body = make(config.body)  # one body (the mesh dummy loads its lattices once)
+    units = units_of(config, tasks)
+    checkpoints = store.checkpoints if store is not None else None
+    prepared: dict[Task, Prepared] = {}
+    for n, unit in enumerate(units):
+        for task in unit.tasks:
+            if task not in prepared:
+                prepared[task] = prepare_task(config, task, body)
+        rows = sum(len(t.groups) for t in unit.tasks)
+        bar.set_postfix_str(f"{'+'.join(t.motion for t in unit.tasks)}, {unit.objective}: {rows} rows", refresh=False)
+        tables = fit_unit(config, unit, [prepared[t] for t in unit.tasks], checkpoints, bar.update, body)
+        for task, table in zip(unit.tasks, tables):
+            keep(task, unit.objective, table)
+        for task in list(prepared):
+            if not any(task in later.tasks for later in units[n + 1:]):
+                del prepared[task]
+
+
 def _dask_prepare(config: SweepConfig, task: Task, threads: int) -> Prepared:
     torch.set_num_threads(threads)
     return prepare_task(config, task)
 
 
-def _dask_fit(config: SweepConfig, task: Task, prepared: Prepared, objective: str, checkpoints: str | None,
-              threads: int) -> pd.DataFrame:
+def _dask_fit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | None,
+              threads: int) -> list[pd.DataFrame]:
     torch.set_num_threads(threads)
-    return fit_task(config, task, prepared, objective, checkpoints)
+    return fit_unit(config, unit, prepared, checkpoints)
 
 
-def _fit_cost(config: SweepConfig, task: Task, objective: str) -> int:
-    """A task's fitting cost for one objective, estimated: frames times rows, twice for the improved objective
-    (it fits each frame from two starts)."""
-    return frame_count(config, task.motion) * len(task.groups) * (2 if objective == "improved" else 1)
+#: Fitting time per (row, frame) of each body's objectives relative to its paper objective, as measured in
+#: sweeps (orders the fits handed out, :func:`_run_dask`). The simple dummy's improved objective fits each frame
+#: from two starts and samples the silhouettes: 539 against 132 ms (`torchcap bench fit`, 2026-12-16). The mesh
+#: dummy's paper objective stops later (``MESH_PAPER_TRACKING``): its improved objective took 251 s against 274 s
+#: of the paper's in the Tables 4-7 sweep of 2026-12-16 (0.92), 209 against 208 s on the faster machine before.
+FIT_COST = {"simple": {"paper": 1.0, "axis": 1.0, "improved": 4.0}, "mesh": {"paper": 1.0, "axis": 1.0, "improved": 0.9}}
+
+
+#: A fit of several tasks in one batch (:data:`JOINT_OBJECTIVES`) costs about this much of their fits one at a
+#: time: 0.63 and 0.72 (see there), and 0.74 and 0.78 after the first frame (the mesh dummy's walk and run, 10
+#: frames, alternated in one process).
+JOINT_COST = 0.75
+
+
+def _fit_cost(config: SweepConfig, unit: Unit) -> float:
+    """A unit's fitting cost, estimated: frames times rows of its tasks times :data:`FIT_COST`."""
+    cost = sum(frame_count(config, t.motion) * len(t.groups) for t in unit.tasks) * FIT_COST[config.body][unit.objective]
+    return cost * (JOINT_COST if len(unit.tasks) > 1 else 1.0)
 
 
 #: Dask settings of :func:`local_cluster`: its event loops' health tick (20 ms by default), system monitor (500 ms)
@@ -827,13 +945,13 @@ def local_cluster(workers: int):
             os.environ["MALLOC_TRIM_THRESHOLD_"] = inherited
 
 
-def next_unit(to_prepare: list[Task], units: list[tuple[Task, str]], ready: set) -> tuple[Task, str | None] | None:
-    """What a free worker thread does next, taken out of the lists: ``(task, None)``, the first task still to
-    prepare (render and carve), while any is left; else ``(task, objective)``, the first fit in ``units`` (sorted
-    costliest first) whose task is in ``ready`` (prepared); None if nothing can start yet."""
+def next_unit(to_prepare: list[Task], units: list[Unit], ready: set) -> Task | Unit | None:
+    """What a free worker thread does next, taken out of the lists: a task still to prepare (render and carve),
+    the first in ``to_prepare``, while any is left; else the first fit in ``units`` (sorted costliest first)
+    whose tasks are all in ``ready`` (prepared); None if nothing can start yet."""
     if to_prepare:
-        return to_prepare.pop(0), None
-    pick = next((u for u in units if u[0] in ready), None)
+        return to_prepare.pop(0)
+    pick = next((u for u in units if all(t in ready for t in u.tasks)), None)
     if pick is not None:
         units.remove(pick)
     return pick
@@ -858,14 +976,15 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
     threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
     try:
         checkpoints = str(store.checkpoints.resolve()) if store is not None else None
-        # Each task is rendered and carved once (a "prepare"); its objectives are then fitted as tasks of their own.
-        # Both are handed out here, one per worker thread as each frees up: the prepares first, largest first, then
-        # the costliest fit whose task is prepared (longest-first list scheduling; left to itself the scheduler
-        # keeps a task's fits on the worker that holds its silhouettes). A thread with no fit ready waits for the
-        # next prepare to finish instead of for all of them.
-        units = sorted(((t, o) for t in tasks for o in t.objectives), key=lambda u: -_fit_cost(config, *u))
-        to_prepare = sorted(tasks, key=lambda t: -frame_count(config, t.motion) * len(t.groups))
+        # Each task is rendered and carved once (a "prepare"); its objectives are then fitted as units of their
+        # own (units_of: one task's, or several tasks' in one batch). Both are handed out here, one per worker
+        # thread as each frees up: the prepares first, largest first, then the costliest fit whose tasks are
+        # prepared (longest-first list scheduling; left to itself the scheduler keeps a task's fits on the worker
+        # that holds its silhouettes). A thread with no fit ready waits for the next prepare to finish instead of
+        # for all of them.
         slots = [a for a, w in client.scheduler_info()["workers"].items() for _ in range(max(1, w.get("nthreads", 1)))]
+        units = sorted(units_of(config, tasks), key=lambda u: -_fit_cost(config, u))
+        to_prepare = sorted(tasks, key=lambda t: -frame_count(config, t.motion) * len(t.groups))
         prepared, ready, running, finished = {}, set(), {}, as_completed()
 
         def start(address) -> bool:
@@ -873,27 +992,27 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
             pick = next_unit(to_prepare, units, ready)
             if pick is None:
                 return False
-            task, objective = pick
-            if objective is None:
-                future = prepared[task] = client.submit(_dask_prepare, config, task, threads, pure=False,
+            if isinstance(pick, Task):
+                future = prepared[pick] = client.submit(_dask_prepare, config, pick, threads, pure=False,
                                                         workers=[address], allow_other_workers=True)
             else:
-                future = client.submit(_dask_fit, config, task, prepared[task], objective, checkpoints, threads,
-                                       pure=False, workers=[address], allow_other_workers=True)
-            running[future] = (task, objective, address)
+                future = client.submit(_dask_fit, config, pick, [prepared[t] for t in pick.tasks], checkpoints,
+                                       threads, pure=False, workers=[address], allow_other_workers=True)
+            running[future] = (pick, address)
             finished.add(future)
             return True
 
         idle = [a for a in slots if not start(a)]
         for future in finished:
-            task, objective, address = running.pop(future)
-            if objective is None:  # a prepare: its result stays on its worker for the fits
+            pick, address = running.pop(future)
+            if isinstance(pick, Task):  # a prepare: its result stays on its worker for the fits
                 if future.status == "error":
                     future.result()  # raises the worker's error here
-                ready.add(task)
+                ready.add(pick)
             else:
-                keep(task, objective, future.result())
-                bar.update(frame_count(config, task.motion))
+                for task, table in zip(pick.tasks, future.result()):
+                    keep(task, pick.objective, table)
+                    bar.update(frame_count(config, task.motion))
             idle = [a for a in idle + [address] if not start(a)]
     finally:
         client.close()
