@@ -267,8 +267,8 @@ def _skeleton(body, poses: np.ndarray):
 
 
 def _draw(ax, starts, ends, radii, color, view):
-    """The segments' axes in the plane of axis ``view[0]`` and z, as one collection (one artist per segment
-    drew a third of a report's time)."""
+    """The segments' axes in the plane of axis ``view[0]`` and z, as one line collection (the figures came out
+    the same to the byte as with one line per segment, with fewer artists to build)."""
     from matplotlib.collections import LineCollection
 
     a = view[0]
