@@ -166,3 +166,33 @@ def test_to_local_rows_equals_padded_to_local():
     seg = torch.randint(0, 14, (150,), generator=gen)
     one = to_local_rows(pts.reshape(-1, 3), rows, sk, seg)
     assert torch.allclose(one, full.reshape(150, 14, 3)[torch.arange(150), seg], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_to_local_rows_is_the_gathered_product_to_the_last_bit(seed):
+    """``to_local_rows`` sums ``[p, 1] @ M`` elementwise in the order and roundings of ``torch.bmm`` on these small
+    matrices: the values of one gathered product per point, bit for bit, with the points grouped by row or not,
+    in every segment or one, in both dtypes, and with the same gradient (the fits' results depend on it)."""
+    from torchcap.distances import to_local_rows_reference
+    from torchcap.fit import deterministic
+
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(40 + seed)
+    b, n = (1, 3, 6, 11)[seed], 3000
+    for dtype in (torch.float32, torch.float64):
+        pose = random_poses(gen, b, body).to(dtype).requires_grad_(True)
+        pts = (2 * torch.randn(n, 3, generator=gen, dtype=torch.float64)).to(dtype)
+        pts[:100] = 0.0  # zeros, and a point on every axis
+        pts[100:400, 1:] = 0.0
+        rows = torch.randint(0, b, (n,), generator=gen)
+        seg = torch.randint(0, 14, (n,), generator=gen)
+        for r in (rows.sort().values, rows):  # grouped as fits hold them, and not
+            assert torch.equal(to_local_rows(pts, r, body(pose)), to_local_rows_reference(pts, r, body(pose)))
+            fast, slow = to_local_rows(pts, r, body(pose), seg), to_local_rows_reference(pts, r, body(pose), seg)
+            assert torch.equal(fast, slow)
+            w = torch.randn(n, 3, generator=gen, dtype=torch.float64).to(dtype)
+            with deterministic():  # as fits run (the gather's backward accumulates in any order otherwise)
+                g_fast = torch.autograd.grad((fast * w).sum(), pose)[0]
+                g_slow = torch.autograd.grad((slow * w).sum(), pose)[0]
+            assert torch.equal(g_fast, g_slow)
+    assert to_local_rows(pts[:0], rows[:0], body(pose)).shape == (0, 14, 3)

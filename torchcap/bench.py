@@ -174,7 +174,7 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
 def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
     """The mesh dummy's per-step distance kernels against the obvious versions they replace, float32, one call
     each on ``points`` points near its surface (the size of a three-row fit at 25 mm), in the same run."""
-    from torchcap.distances import to_local_padded, to_local_rows
+    from torchcap.distances import to_local_padded, to_local_rows_reference
     from torchcap.mesh_body import MeshDummy
     from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, field_sq_distance_all,
                                          nearest_field_segment, point_triangle, posed_face_sq_distance)
@@ -218,12 +218,12 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
 
     homog = torch.cat([world, torch.ones(n, 1)], -1).reshape(rows, n // rows, 4)
     slots = torch.arange(n)
-    every = to_local_rows(world, row, sk)  # (P, 15, 3)
+    every = to_local_rows_reference(world, row, sk)  # (P, 15, 3)
     pairs = [
         ("closest point, one triangle per point", lambda: point_triangle(local, tri[:, 0], tri[:, 1], tri[:, 2]),
          lambda: closest_on_faces(local.T.contiguous(), cols)),
         ("distance to a posed face, forward and backward", posed_autograd, posed_by_hand),
-        ("local coordinates in all 15 segments", lambda: to_local_rows(world, row, sk),
+        ("local coordinates in all 15 segments", lambda: to_local_rows_reference(world, row, sk),
          lambda: to_local_padded(homog, slots, sk)),
         ("nearest segment by the lattices", lambda: field_sq_distance_all(body.fields, every).argmin(-1),
          lambda: nearest_field_segment(body.fields, every)),
@@ -231,7 +231,7 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
          kinematics(body.forward)),
     ]
     lines = [f"{n} points, float32. The obvious versions: the reference point-triangle kernel (`point_triangle`); "
-             "autograd through the points moved into their frames; one gathered matrix per point (`to_local_rows`); "
+             "autograd through the points moved into their frames; one gathered matrix per point (`to_local_rows_reference`); "
              "`field_sq_distance_all` then `argmin`; autograd through the forward kinematics (ours runs the same "
              "operations, bit for bit, without building the graph).", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
