@@ -348,8 +348,8 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
     return tasks
 
 
-#: The objectives whose fit of a row does not depend on the other rows of its batch, to the last bit (tested
-#: for both bodies): a sweep fits the rows of all its motions in one batch for them (:func:`units_of`), which
+#: The objectives whose fit of a row does not depend on the other rows of its batch, to the last bit (tested:
+#: the paper's for both bodies, the axis objective for the simple dummy): a sweep fits the rows of all its motions in one batch for them (:func:`units_of`), which
 #: shares each step's fixed costs among more rows (the mesh dummy's four Tables 4-7 sequences, 5 frames each:
 #: 22.6 s in one batch against 35.8 s one motion at a time; the simple dummy's three: 15.3 s against 21.3 s).
 #: The improved objective does not qualify: its silhouette term's gradient comes out of matrix products
