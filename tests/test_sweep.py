@@ -358,11 +358,16 @@ def test_joint_unit_resumes_from_its_checkpoint(tmp_path):
 
 def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
-    config = write(tmp_path, SMALL.replace("[fit]", "[run]\nrows_per_task = 1\n[fit]"))
+    # two motions: the paper's objective fits both in one unit, the improved objective one motion per unit
+    config = write(tmp_path, SMALL.replace('motions = ["walk"]', 'motions = ["walk", "gymnastics"]'))
     single = run(config, tmp_path / "single")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         spread = run(config, tmp_path / "dask", scheduler=cluster.scheduler_address)
-    assert len(spread) == len(single) == 12
+    assert len(spread) == len(single) == 24
+    from torchcap.sweep import units_of
+
+    loaded = load_config(config)
+    assert [len(u.tasks) for u in units_of(loaded, plan(loaded))] == [2, 1, 1]  # paper: one unit of both motions
     assert (spread[NUMBERS].to_numpy() == single[NUMBERS].to_numpy()).all()
     a, b = (pd.read_csv(tmp_path / d / "poses.csv") for d in ("single", "dask"))
     assert a.equals(b)
