@@ -196,3 +196,120 @@ def test_to_local_rows_is_the_gathered_product_to_the_last_bit(seed):
                 g_slow = torch.autograd.grad((slow * w).sum(), pose)[0]
             assert torch.equal(g_fast, g_slow)
     assert to_local_rows(pts[:0], rows[:0], body(pose)).shape == (0, 14, 3)
+
+
+def _points_around_segments(gen, sk, n, dtype):
+    """``(B * n, 3)`` world points around every segment (inside, near the surfaces, far), their rows and a
+    random segment each (not only the nearest: every branch of the distance)."""
+    b = sk.starts.shape[0]
+    mids = 0.5 * (sk.starts + sk.ends)
+    near = torch.randint(0, 14, (b, n), generator=gen)
+    scale = torch.tensor([0.02, 0.08, 0.3], dtype=torch.float64)[torch.randint(0, 3, (b, n, 1), generator=gen)]
+    pts = mids.gather(1, near[..., None].expand(-1, -1, 3)) + scale * torch.randn(b, n, 3, generator=gen,
+                                                                                 dtype=torch.float64)
+    rows = torch.arange(b).repeat_interleave(n)
+    seg = torch.where(torch.rand(b * n, generator=gen) < 0.5, near.reshape(-1), torch.randint(0, 14, (b * n,), generator=gen))
+    return pts.reshape(-1, 3).to(dtype), rows, seg
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_assigned_sdf_rows_matches_autograd_reference(dtype):
+    """The fit's distance to the assigned segment, with its written-out backward, against autograd through the
+    obvious operations: values and gradients with respect to the postures, over many random cases, with the
+    local coordinates computed inside or handed in."""
+    from torchcap.distances import assigned_sdf_rows, assigned_sdf_rows_reference
+
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(21)
+    tol = dict(rtol=1e-9, atol=1e-11) if dtype == torch.float64 else dict(rtol=2e-4, atol=2e-5)
+    for _ in range(6):
+        pose = random_poses(gen, 4, body).to(dtype).requires_grad_(True)
+        pts, rows, seg = _points_around_segments(gen, body(pose.detach().double()), 500, dtype)
+        w = torch.randn(len(pts), generator=gen, dtype=torch.float64).to(dtype)
+        slow = assigned_sdf_rows_reference(body, pts, rows, body(pose), seg)
+        g_slow = torch.autograd.grad((slow * w).sum() + (slow * slow).sum(), pose)[0]
+        given = to_local_rows(pts, rows, body(pose.detach())).gather(1, seg[:, None, None].expand(-1, 1, 3))[:, 0]
+        for local in (None, given):
+            fast = assigned_sdf_rows(body, pts, rows, body(pose), seg, local)
+            assert torch.allclose(fast, slow, **tol)
+            g_fast = torch.autograd.grad((fast * w).sum() + (fast * fast).sum(), pose)[0]
+            assert torch.allclose(g_fast, g_slow, rtol=tol["rtol"], atol=tol["atol"] * 100)
+
+
+def test_assigned_sdf_gradient_matches_autograd_in_local_coordinates():
+    """The written-out gradient equals autograd's (float64) wherever the distance is smooth, in every segment."""
+    from torchcap.distances import assigned_sdf_local, assigned_sdf_local_with_gradient
+
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(22)
+    local = 0.3 * torch.randn(20000, 3, generator=gen, dtype=torch.float64) + torch.tensor([0.0, 0.0, 0.2],
+                                                                                          dtype=torch.float64)
+    j = torch.randint(0, 14, (20000,), generator=gen)
+    value, grad = assigned_sdf_local_with_gradient(body, local, j)
+    leaf = local.clone().requires_grad_(True)
+    ref = assigned_sdf_local(body, leaf, j)
+    ref.sum().backward()
+    assert torch.allclose(value, ref.detach(), rtol=0, atol=1e-15)
+    assert torch.allclose(grad, leaf.grad, rtol=0, atol=1e-12)
+    # outside the solid the gradient is a unit vector (the distance is 1-Lipschitz)
+    outside = value > 1e-6
+    assert torch.allclose(grad[outside].norm(dim=-1), torch.ones(int(outside.sum()), dtype=torch.float64), atol=1e-12)
+
+
+def test_assigned_sdf_gradient_hand_checked():
+    """Gradients worked out by hand: radial beside a limb, axial beyond its cap, diagonal off its rim, and the
+    trunk's flat face, rounded corner and inside (the nearest face)."""
+    from torchcap.distances import assigned_sdf_local_with_gradient
+
+    body = SimpleDummy()
+    j = 4  # right upper arm: radius 0.045, length 0.30
+    r, length = float(body.radii[j]), float(body.lengths[j])
+    hx, hy, rc = body.trunk
+    c = 1 / math.sqrt(2)
+    cases = [  # (segment, local point, distance, gradient)
+        (j, (0.06, 0.08, 0.15), 0.1 - r, (0.6, 0.8, 0.0)),  # beside the side
+        (j, (0.0, 0.01, length + 0.05), 0.05, (0.0, 0.0, 1.0)),  # beyond the end cap
+        (j, (0.0, 0.02, -0.03), 0.03, (0.0, 0.0, -1.0)),  # below the start cap
+        (j, (r + 0.03, 0.0, length + 0.03), 0.03 * math.sqrt(2), (c, 0.0, c)),  # off the rim
+        (j, (0.0, -0.04, 0.15), -(r - 0.04), (0.0, -1.0, 0.0)),  # inside, nearest the side
+        (j, (0.0, 0.0, 0.01), -0.01, (0.0, 0.0, -1.0)),  # on the axis, nearest the start cap
+        (0, (hx + 0.02, 0.03, 0.2), 0.02, (1.0, 0.0, 0.0)),  # the trunk's front face
+        (0, (hx - rc + 0.03 * c, -(hy - rc + 0.03 * c), 0.2), 0.03 - rc, (c, -c, 0.0)),  # in a rounded corner
+        (0, (0.0, hy - 0.02, 0.2), -0.02, (0.0, 1.0, 0.0)),  # inside, nearest the left side
+    ]
+    for seg, point, distance, gradient in cases:
+        value, grad = assigned_sdf_local_with_gradient(body, torch.tensor([point], dtype=torch.float64),
+                                                       torch.tensor([seg]))
+        assert abs(float(value[0]) - distance) < 1e-12, (seg, point)
+        assert torch.allclose(grad[0], torch.tensor(gradient, dtype=torch.float64), atol=1e-12), (seg, point, grad)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_assigned_sdf_gradient_finite_on_degenerate_points(dtype):
+    """Points where the distance is not smooth (on axes, surfaces, rims, the trunk's corners and centre line,
+    the frames' origins): finite gradients, with respect to the points' coordinates and the postures."""
+    from torchcap.distances import assigned_sdf_local_with_gradient, assigned_sdf_rows
+
+    body = SimpleDummy()
+    hx, hy, rc = body.trunk
+    pts = []
+    for j in range(14):
+        r, length = float(body.radii[j]), float(body.lengths[j])
+        if j == 0:
+            section = [(0.0, 0.0), (hx, 0.0), (0.0, -hy), (hx, hy), (hx - rc, hy - rc), (hx - rc, 0.0)]
+        else:
+            section = [(0.0, 0.0), (r, 0.0), (0.0, -r), (r / math.sqrt(2), r / math.sqrt(2))]
+        for (x, y), z in itertools.product(section, (0.0, 0.5 * length, length, -0.01)):
+            pts.append((j, (x, y, z)))
+    j = torch.tensor([p[0] for p in pts])
+    local = torch.tensor([p[1] for p in pts], dtype=dtype)
+    value, grad = assigned_sdf_local_with_gradient(body, local, j)
+    assert torch.isfinite(value).all() and torch.isfinite(grad).all()
+    pose = body.standing_pose()[None].to(dtype)
+    for start in (torch.zeros_like(pose), pose):
+        p = start.clone().requires_grad_(True)
+        sk = body(p.detach())
+        world = (sk.frames[0, j] @ local[..., None])[..., 0] + sk.starts[0, j]  # the local points, in the world
+        s = assigned_sdf_rows(body, world, torch.zeros(len(j), dtype=torch.long), body(p), j)
+        (s * s + s).sum().backward()
+        assert torch.isfinite(p.grad).all()

@@ -344,4 +344,5 @@ def test_kernel_benchmark_runs():
     from torchcap.bench import bench_kernels
 
     table = bench_kernels(repeats=1, points=300)
-    assert table.count("\n| ") == 7 and "nan" not in table  # header, rule and five kernels
+    # the mesh dummy's table (header, rule and five kernels), then the simple dummy's (header, rule and two)
+    assert table.count("\n| ") == 11 and "nan" not in table and "The simple dummy" in table

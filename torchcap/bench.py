@@ -239,6 +239,49 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
         slow(), fast()
         a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
         lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
+    return "\n".join(lines + ["", _simple_kernels(repeats, points)])
+
+
+def _simple_kernels(repeats: int, points: int) -> str:
+    """The simple dummy's per-step kernels against the obvious versions, float32, on ``points`` points around
+    the segments of six postures (a six-rig batch at 35 mm holds about 12000)."""
+    from torchcap.distances import (assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local,
+                                    surface_distance, to_local_padded)
+    from torchcap.testing import random_poses
+
+    body = SimpleDummy()
+    gen = torch.Generator().manual_seed(1)
+    rows, per_row = 6, points // 6
+    pose = random_poses(gen, rows, body).float()
+    sk = body(pose)
+    near = torch.randint(0, 14, (rows, per_row), generator=gen)
+    mids = (0.5 * (sk.starts + sk.ends)).gather(1, near[..., None].expand(-1, -1, 3))
+    world = mids + 0.08 * torch.randn(rows, per_row, 3, generator=gen)  # (B, N, 3)
+    flat_world, row = world.reshape(-1, 3), torch.arange(rows).repeat_interleave(per_row)
+    homog, slots = torch.cat([world, torch.ones(rows, per_row, 1)], -1), torch.arange(rows * per_row)
+    seg = nearest_surface_local(body, to_local_padded(homog, slots, sk))
+
+    def assigned(distance):
+        def run():
+            p = pose.clone().requires_grad_(True)
+            s = distance(body, flat_world, row, body(p), seg)
+            (s * s).sum().backward()
+        return run
+
+    pairs = [
+        ("distance to the assigned segment, with the kinematics, forward and backward",
+         assigned(assigned_sdf_rows_reference), assigned(assigned_sdf_rows)),
+        ("nearest segment surface", lambda: surface_distance(body, sk, world).argmin(-1),
+         lambda: nearest_surface_local(body, to_local_padded(homog, slots, sk))),
+    ]
+    lines = [f"The simple dummy: {rows * per_row} points around the segments of {rows} postures, float32. The obvious "
+             "versions: autograd through the points moved into their segments' frames and the distance "
+             "(`assigned_sdf_rows_reference`); every segment's exact distance (`surface_distance`) then `argmin`.", "",
+             "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
+    for name, slow, fast in pairs:
+        slow(), fast()
+        a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
+        lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
     return "\n".join(lines)
 
 

@@ -206,6 +206,23 @@ def _depth(j: int) -> int:
 _LEVELS = [[j for j in range(1, N_SEGMENTS) if _depth(j) == d] for d in range(1, 1 + max(_depth(j) for j in range(N_SEGMENTS)))]
 
 
+def _level_table() -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Per depth ``d >= 1``: its segments ``(L,)``, their parents' places in depth ``d - 1`` ``(L,)`` and
+    whether each hangs at its parent's end ``(L,)`` (else at its start)."""
+    table, above = [], [0]
+    for level in _LEVELS:
+        parents = [above.index(SEGMENTS[j].parent) for j in level]
+        hang_end = [SEGMENTS[j].hangs_at == "end" for j in level]
+        table.append((torch.tensor(level), torch.tensor(parents), torch.tensor(hang_end)))
+        above = level
+    return table
+
+
+_LEVEL_TABLE = _level_table()
+#: segment order from depth order (the breast, then every depth's segments): ``depth_ordered[:, _FROM_DEPTHS]``
+_FROM_DEPTHS = torch.argsort(torch.tensor([0] + [j for level in _LEVELS for j in level]))
+
+
 @dataclass
 class Skeleton:
     """Forward-kinematics output for a batch of postures.
@@ -271,28 +288,22 @@ class SimpleDummy(torch.nn.Module):
         K, K2 = self.angle_skews.to(dtype), self.angle_skews_sq.to(dtype)
         R = torch.eye(3, dtype=dtype) + s * K + (1 - c) * K2
         # 2. the breast, then each segment's own two rotations
-        rot = {0: R[:, 0] @ R[:, 1] @ R[:, 2]}
+        rot0 = R[:, 0] @ R[:, 1] @ R[:, 2]
         local = R[:, 3::2] @ R[:, 4::2]  # (B, 13, 3, 3), segment j at j - 1
         rest = self.rest_directions.to(dtype)
         lengths = self.lengths.to(dtype)
-        starts = {0: poses[:, 0:3]}
-        ends = {0: starts[0] + lengths[0] * (rot[0] @ rest[0])}
-        # 3. down the tree one depth at a time, all segments of a depth in one product
-        for level in _LEVELS:
-            parents = [SEGMENTS[j].parent for j in level]
-            parent_rot = torch.stack([rot[p] for p in parents], 1)  # (B, L, 3, 3)
-            r = parent_rot @ local[:, [j - 1 for j in level]]
-            axis = r @ rest[level][..., None]  # (B, L, 3, 1)
-            for i, j in enumerate(level):
-                p = SEGMENTS[j].parent
-                rot[j] = r[:, i]
-                starts[j] = ends[p] if SEGMENTS[j].hangs_at == "end" else starts[p]
-                ends[j] = starts[j] + lengths[j] * axis[:, i, :, 0]
-        rotations = torch.stack([rot[j] for j in range(N_SEGMENTS)], dim=1)  # (B, J, 3, 3)
-        frames = rotations @ self.solid_offsets.to(dtype)
-        starts = [starts[j] for j in range(N_SEGMENTS)]
-        ends = [ends[j] for j in range(N_SEGMENTS)]
-        return Skeleton(torch.stack(starts, 1), torch.stack(ends, 1), frames)
+        start0 = poses[:, 0:3]
+        rots, starts, ends = [rot0[:, None]], [start0[:, None]], [(start0 + lengths[0] * (rot0 @ rest[0]))[:, None]]
+        # 3. down the tree one depth at a time: every segment of a depth in one product, each tensor (B, L, ...)
+        for level, parents, hang_end in _LEVEL_TABLE:
+            r = rots[-1].index_select(1, parents) @ local[:, level - 1]
+            axis = (r @ rest[level][..., None])[..., 0]  # (B, L, 3)
+            start = torch.where(hang_end[:, None], ends[-1].index_select(1, parents), starts[-1].index_select(1, parents))
+            rots.append(r)
+            starts.append(start)
+            ends.append(start + lengths[level][:, None] * axis)
+        frames = torch.cat(rots, 1)[:, _FROM_DEPTHS] @ self.solid_offsets.to(dtype)  # (B, J, 3, 3)
+        return Skeleton(torch.cat(starts, 1)[:, _FROM_DEPTHS], torch.cat(ends, 1)[:, _FROM_DEPTHS], frames)
 
     # --- postures ---------------------------------------------------------------------------
     def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0, dtype=torch.float64) -> torch.Tensor:

@@ -53,8 +53,8 @@ import torch
 from torchcap.bodies import name_of
 from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project, safe_depth
-from torchcap.distances import (cylinder_sdf, nearest_surface_local, safe_norm, to_local, to_local_padded,
-                                 to_local_rows, trunk_sdf)
+from torchcap.distances import (assigned_sdf_local, assigned_sdf_rows, nearest_surface_local, safe_norm, to_local,
+                                 to_local_padded)
 from torchcap.errors import TorchcapError
 from torchcap.mesh import solid_meshes
 from torchcap.mesh_body import MeshDummy, MeshSkeleton
@@ -361,9 +361,9 @@ class Objective:
         self.n_rows = targets.valid.shape[0]
         self.count = targets.counts.clamp_min(1).to(dt)
         self.mesh = isinstance(body, MeshDummy)
-        if self.mesh:  # ... and padded, for the searches' local coordinates in every segment (to_local_padded)
-            self.homog = torch.cat([targets.points, torch.ones_like(targets.points[..., :1])], -1).to(dt)  # (B, N, 4)
-            self.slots = targets.valid.reshape(-1).nonzero()[:, 0]  # (P,)
+        # ... and padded, for the local coordinates in every segment (to_local_padded: one product per row)
+        self.homog = torch.cat([targets.points, torch.ones_like(targets.points[..., :1])], -1).to(dt)  # (B, N, 4)
+        self.slots = targets.valid.reshape(-1).nonzero()[:, 0]  # (P,)
         # the mesh dummy's per-centre state (_mesh_closest): triangle, segment, where it was found, flat (row, segment)
         self._face, self._face_seg, self._anchor, self._flat, self._calls = None, None, None, None, 0
         self._cols = None  # (15, P) the face table's columns of the centres' triangles
@@ -416,17 +416,20 @@ class Objective:
         centre is outside ``(P,)`` (booleans) for the mesh dummy's, None for axes (:meth:`_huber` takes either).
 
         The assignment is found without gradients over all segments; the distance to the
-        assigned segment alone is then recomputed with gradients (same value, 14x less autograd).
+        assigned segment alone is then recomputed with gradients (same value, 14x less autograd), for
+        the simple dummy's surfaces with its gradient written out (:func:`assigned_sdf_rows`).
         """
         if surfaces and self.mesh:
             return self._mesh_closest(sk, exact)
         with torch.no_grad():
             if surfaces:  # reassigned at every call
-                j = nearest_surface_local(self.body, to_local_rows(self.points, self.rows, _detached(sk)))
+                local = to_local_padded(self.homog, self.slots, _detached(sk))  # (P, J, 3)
+                j = nearest_surface_local(self.body, local)
+                local = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
             else:
                 j = (_axis_distance_rows(_detached(sk), self.points, self.rows) - self.radii).abs().argmin(-1)
         if surfaces:
-            s = _assigned_sdf_local(self.body, to_local_rows(self.points, self.rows, sk, j), j)
+            s = assigned_sdf_rows(self.body, self.points, self.rows, sk, j, local)
             return s * s, j, s
         d = (assigned_axis_distance(sk, self.points, self.rows, j) - self.radii[j]).abs()
         return d * d, j, None
@@ -565,15 +568,7 @@ def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch
     """Signed distance ``(B, N)`` of each point to one given segment ``j`` ``(B, N)`` (equal to
     ``segment_sdf(...).gather(-1, j)``, computed for that segment only)."""
     local = to_local(points, sk)  # (B, N, J, 3)
-    return _assigned_sdf_local(body, local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0], j)
-
-
-def _assigned_sdf_local(body: SimpleDummy, local: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
-    """Signed distance ``(*)`` of points given in the frame of their own segment ``j`` ``(*)``."""
-    dtype = local.dtype
-    limb = cylinder_sdf(local, body.radii.to(dtype)[j], body.lengths.to(dtype)[j])
-    trunk = trunk_sdf(local, body)
-    return torch.where(j == 0, trunk, limb)
+    return assigned_sdf_local(body, local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0], j)
 
 
 def _axis_distance_rows(sk: Skeleton, points: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
