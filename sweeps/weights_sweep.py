@@ -42,18 +42,24 @@ def main() -> None:
              "all 42 frames. Errors in mm (mean over frames); arms = mean of the four arm segments.", "",
              "| weights | voxel (mm) | posture error | trunk (breast) | arms | legs (thighs, shanks) |",
              "| --- | --- | --- | --- | --- | --- |"]
+    means = {}  # weight set: mean posture error at each voxel size
     for mm in (50, 35):
         hulls = carve(sil, RigBatch.stack([rig] * len(poses)), [VoxelGrid.from_bounds(voxel_size=mm / 1000)])
         for name, weights in candidates(body).items():
             config = FitConfig(objective="paper", weights=tuple(weights))
             result = capture(body, (make_targets([h]) for h in hulls), 0.0, config)
             err = posture_error(body, poses, result.poses[:, 0]).mean()
+            means.setdefault(name, []).append(float(err))
             parts = part_errors(body, poses, result.poses[:, 0]).mean(0)
             row = (f"| {name} | {mm} | {err:.2f} | {parts[0]:.1f} | {parts[4:8].mean():.1f} | "
                    f"{parts[10:14].mean():.1f} |")
             lines.append(row)
             print(row, flush=True)
-    lines += ["", "Weights in use (torchcap.fit.DEFAULT_WEIGHTS): " + ", ".join(f"{w:.3g}" for w in DEFAULT_WEIGHTS), ""]
+    best = min(means, key=lambda n: sum(means[n]))
+    per_size = ", ".join(f"{min(means, key=lambda n: means[n][i])} at {mm} mm" for i, mm in enumerate((50, 35)))
+    lines += ["", f"Lowest sum of the two means: {best} ({' and '.join(f'{e:.2f}' for e in means[best])} mm); "
+              f"lowest at each voxel size: {per_size}.",
+              "", "Weights in use (torchcap.fit.DEFAULT_WEIGHTS): " + ", ".join(f"{w:.3g}" for w in DEFAULT_WEIGHTS), ""]
     Path(args.out).write_text("\n".join(lines))
 
 

@@ -247,6 +247,7 @@ def _simple_kernels(repeats: int, points: int) -> str:
     the segments of six postures (a six-rig batch at 35 mm holds about 12000)."""
     from torchcap.distances import (assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local,
                                     surface_distance, to_local_padded)
+    from torchcap.fit import deterministic
     from torchcap.testing import random_poses
 
     body = SimpleDummy()
@@ -274,14 +275,16 @@ def _simple_kernels(repeats: int, points: int) -> str:
         ("nearest segment surface", lambda: surface_distance(body, sk, world).argmin(-1),
          lambda: nearest_surface_local(body, to_local_padded(homog, slots, sk))),
     ]
-    lines = [f"The simple dummy: {rows * per_row} points around the segments of {rows} postures, float32. The obvious "
-             "versions: autograd through the points moved into their segments' frames and the distance "
+    lines = [f"The simple dummy: {rows * per_row} points around the segments of {rows} postures, float32, with "
+             "PyTorch's deterministic kernels, as fits run (`torchcap.fit.deterministic`). The obvious versions: "
+             "autograd through the points moved into their segments' frames and the distance "
              "(`assigned_sdf_rows_reference`); every segment's exact distance (`surface_distance`) then `argmin`.", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
-    for name, slow, fast in pairs:
-        slow(), fast()
-        a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
-        lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
+    with deterministic():
+        for name, slow, fast in pairs:
+            slow(), fast()
+            a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
+            lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
     return "\n".join(lines)
 
 

@@ -316,9 +316,9 @@ def nearest_surface(body: SimpleDummy, skeleton: Skeleton, points: torch.Tensor)
     """Index ``(B, N)`` of the segment whose surface is closest to each point (no gradient).
 
     The fast path of ``surface_distance(...).argmin(-1)`` (the fit's reassignment at
-    every step): the same exact distances written with ``sqrt(a * a + b * b)`` (not
-    ``hypot``: three times faster, and as exact at these scales) and ``maximum``
-    instead of stacked norms, up to rounding. Tested against :func:`surface_distance`.
+    every step): the same exact distances, up to rounding, written with ``sqrt(a * a + b * b)``
+    and ``maximum`` instead of stacked norms, in place (on a fit's 12000 centres in 14 segments,
+    1.0 ms against 1.4 ms with ``hypot``). Tested against :func:`surface_distance`.
     """
     return nearest_surface_local(body, to_local(points, skeleton))
 
