@@ -254,7 +254,8 @@ def assigned_sdf_rows(body: SimpleDummy, points: torch.Tensor, rows: torch.Tenso
 
     Args:
         local: optional ``(P, 3)`` the points in their segments' frames, if already at hand (without
-            gradient; e.g. gathered from :func:`to_local_rows` of every segment, which gives the same values).
+            gradient; e.g. gathered from :func:`to_local_padded` of every segment, as the fit does: equal up to
+            rounding). The gradient is that of the exact linear map either way; ``points`` get none.
     """
     transforms = local_transform(skeleton)  # (B, 4, J * 3)
     b, _, j3 = transforms.shape
