@@ -172,7 +172,7 @@ def test_to_local_rows_equals_padded_to_local():
 def test_to_local_rows_is_the_gathered_product_to_the_last_bit(seed):
     """``to_local_rows`` sums ``[p, 1] @ M`` elementwise in the order and roundings of ``torch.bmm`` on these small
     matrices: the values of one gathered product per point, bit for bit, with the points grouped by row or not,
-    in every segment or one, in both dtypes, and with the same gradient (the fits' results depend on it)."""
+    in every segment or one, in both dtypes, and with the same gradient."""
     from torchcap.distances import to_local_rows_reference
     from torchcap.fit import deterministic
 
@@ -228,8 +228,11 @@ def test_assigned_sdf_rows_matches_autograd_reference(dtype):
         w = torch.randn(len(pts), generator=gen, dtype=torch.float64).to(dtype)
         slow = assigned_sdf_rows_reference(body, pts, rows, body(pose), seg)
         g_slow = torch.autograd.grad((slow * w).sum() + (slow * slow).sum(), pose)[0]
-        given = to_local_rows(pts, rows, body(pose.detach())).gather(1, seg[:, None, None].expand(-1, 1, 3))[:, 0]
-        for local in (None, given):
+        pick = seg[:, None, None].expand(-1, 1, 3)
+        every = to_local_rows(pts, rows, body(pose.detach()))  # (P, J, 3); the fit's: padded, one product per row
+        padded = to_local_padded(torch.cat([pts, torch.ones_like(pts[:, :1])], -1).reshape(4, -1, 4),
+                                 torch.arange(len(pts)), body(pose.detach()))
+        for local in (None, every.gather(1, pick)[:, 0], padded.gather(1, pick)[:, 0]):
             fast = assigned_sdf_rows(body, pts, rows, body(pose), seg, local)
             assert torch.allclose(fast, slow, **tol)
             g_fast = torch.autograd.grad((fast * w).sum() + (fast * fast).sum(), pose)[0]
