@@ -235,11 +235,18 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
              "`field_sq_distance_all` then `argmin`; autograd through the forward kinematics (ours runs the same "
              "operations, bit for bit, without building the graph).", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
+    return "\n".join(lines + _pair_rows(pairs, repeats) + ["", _simple_kernels(repeats, points)])
+
+
+def _pair_rows(pairs, repeats: int) -> list[str]:
+    """Table rows ``| kernel | obvious (ms) | ours (ms) | ratio |`` of ``(name, slow, fast)`` pairs, each timed
+    after one warm-up call of both."""
+    rows = []
     for name, slow, fast in pairs:
         slow(), fast()
         a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
-        lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
-    return "\n".join(lines + ["", _simple_kernels(repeats, points)])
+        rows.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
+    return rows
 
 
 def _simple_kernels(repeats: int, points: int) -> str:
@@ -281,10 +288,7 @@ def _simple_kernels(repeats: int, points: int) -> str:
              "(`assigned_sdf_rows_reference`); every segment's exact distance (`surface_distance`) then `argmin`.", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
     with deterministic():
-        for name, slow, fast in pairs:
-            slow(), fast()
-            a, b = _median_ms(slow, repeats), _median_ms(fast, repeats)
-            lines.append(f"| {name} | {a:.2f} | {b:.2f} | {a / b:.1f} |")
+        lines += _pair_rows(pairs, repeats)
     return "\n".join(lines)
 
 
