@@ -19,8 +19,8 @@ from torchcap.cli import main
 from torchcap.errors import TorchcapError
 from torchcap.report import write_report
 from torchcap.rigs import preset
-from torchcap.sweep import (RESULT_COLUMNS, Store, _camera_subset, code_fingerprint, load_config,
-                            package_fingerprint, parse_config, plan, run)
+from torchcap.fingerprint import code_fingerprint, code_text, package_fingerprint
+from torchcap.sweep import RESULT_COLUMNS, Store, _camera_subset, load_config, parse_config, plan, run
 
 SMALL = """
 title = "small"
@@ -198,28 +198,68 @@ def test_rows_of_other_code_are_not_resumed(small, tmp_path, capsys):
 
 
 def test_code_fingerprint_covers_the_code_that_computes_rows(tmp_path):
-    """The fingerprint changes with any computing module or data file, not with the report's or benchmarks' code
-    or Python's caches."""
+    """The fingerprint changes with any computing module's code or data file, not with the report's or benchmarks'
+    code, Python's caches, or a module's comments and docstrings."""
     import shutil
 
-    import torchcap.sweep as sweep
+    import torchcap.fingerprint as fingerprint
 
     root = tmp_path / "torchcap"
-    shutil.copytree(Path(sweep.__file__).resolve().parent, root)
+    shutil.copytree(Path(fingerprint.__file__).resolve().parent, root)
     first = package_fingerprint(root)
     assert first == code_fingerprint() and len(first) == 16
-    for name in sweep.PRESENTATION_MODULES:
-        (root / name).write_text((root / name).read_text() + "\n# presentation only\n")
+    for name in fingerprint.PRESENTATION_MODULES:
+        (root / name).write_text((root / name).read_text() + "\nx = 1  # presentation only\n")
     (root / "__pycache__").mkdir(exist_ok=True)
     (root / "__pycache__" / "fit.cpython-311.pyc").write_bytes(b"stale")
     assert package_fingerprint(root) == first
-    for name in ("fit.py", "data/mesh_dummy_surface.npz"):
+    fit_py = (root / "fit.py").read_text()
+    documented = fit_py.replace('"""Options of a fit;', '"""Options of a fit (edited);', 1).replace(
+        "\ndef ", "\n# a new comment\n\ndef ", 1)
+    assert documented != fit_py
+    (root / "fit.py").write_text(documented)
+    assert package_fingerprint(root) == first  # documentation only
+    (root / "fit.py").write_text(fit_py)
+    for name, edit in (("fit.py", lambda b: b.replace(b"huber_m: float = 0.025", b"huber_m: float = 0.026", 1)),
+                       ("fit.py", lambda b: b + b"\nX = 1\n"),
+                       ("data/mesh_dummy_surface.npz", lambda b: b + b"\n")):
         saved = (root / name).read_bytes()
-        (root / name).write_bytes(saved + b"\n")
+        assert edit(saved) != saved
+        (root / name).write_bytes(edit(saved))
         assert package_fingerprint(root) != first
         (root / name).write_bytes(saved)
+    assert package_fingerprint(root) == first
     (root / "fit.py").rename(root / "fit2.py")  # a file's name counts too
     assert package_fingerprint(root) != first
+
+
+def test_code_text_ignores_documentation_only(tmp_path):
+    """Hand-written modules: comments, docstrings, bare strings and layout do not count; names, operators and
+    literals (strings in expressions among them) do; a module that does not parse counts by its bytes."""
+
+    def text(source: str, name: str = "m.py") -> bytes:
+        path = tmp_path / name
+        path.write_text(source)
+        return code_text(path)
+
+    base = text('"""Module."""\nimport math\n\n\ndef f(a, b):\n    """Doc."""\n    return a - b * math.pi\n')
+    same = ('import math  # why\ndef f(a, b):\n    "other doc"\n    # note\n    return (a -\n            b * math.pi)\n',
+            'import math\n\n\ndef f(a, b):\n    return a - b * math.pi\n    """trailing note"""\n')
+    for source in same:
+        assert text(source) == base
+    different = ('import math\ndef f(a, b):\n    return b - a * math.pi\n',
+                 'import math\ndef f(a, c):\n    return a - c * math.pi\n',
+                 'import math\ndef f(a, b):\n    return a - b * math.e\n',
+                 'import math\ndef f(a, b):\n    return a + b * math.pi\n',
+                 'import math\ndef f(a, b=1):\n    return a - b * math.pi\n')
+    for source in different:
+        assert text(source) != base
+    assert text('x = "paper"\n') != text('x = "axis"\n')
+    constants = [text(f"x = {value}\n") for value in ("None", "0", "False", "''", "()")]
+    assert len(set(constants)) == len(constants)
+    broken = "def f(:\n    pass\n"
+    assert text(broken) == broken.encode()
+    assert text("a,b\n1,2\n", "t.csv") == b"a,b\n1,2\n"
 
 
 def test_missing_config_and_report_folder(tmp_path, capsys):

@@ -38,13 +38,12 @@ done, and the same tasks run on one process or on Dask workers. The same
 config gives the same numbers, bit for bit, on the same kind of processor
 (PyTorch's kernels round differently with different vector instructions, and
 the tracker amplifies that; see the README). A folder records the code that
-computed its rows (:func:`code_fingerprint`): a rerun with other code refuses
-to mix its rows with them.
+computed its rows (:func:`torchcap.fingerprint.code_fingerprint`): a rerun with
+other code refuses to mix its rows with them.
 """
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -59,6 +58,7 @@ import torch
 
 from torchcap.bodies import BODIES, motion_length, motion_names, parameter_names, segment_names
 from torchcap.errors import TorchcapError
+from torchcap.fingerprint import code_fingerprint
 from torchcap.fit import OBJECTIVES, FitConfig
 
 
@@ -687,27 +687,6 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
 
 
 # --- storage -------------------------------------------------------------------------------------
-
-
-#: Modules that do not change a sweep's numbers, left out of :func:`code_fingerprint`.
-PRESENTATION_MODULES = ("bench.py", "report.py")
-
-
-@functools.lru_cache(maxsize=1)
-def code_fingerprint() -> str:
-    """A short hash of the torchcap code and data that compute a sweep's rows (every file of the package but
-    :data:`PRESENTATION_MODULES`): rows computed by code with another fingerprint are not resumed."""
-    return package_fingerprint(Path(__file__).resolve().parent)
-
-
-def package_fingerprint(root: Path) -> str:
-    """:func:`code_fingerprint` of the package files under ``root`` (names and contents; caches left out)."""
-    digest = hashlib.sha1()
-    files = sorted(p for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts
-                   and p.name not in PRESENTATION_MODULES)
-    for path in files:
-        digest.update(path.relative_to(root).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
-    return digest.hexdigest()[:16]
 
 
 class Store:
