@@ -417,3 +417,34 @@ def test_containment_term_against_pointwise_reference(tau):
     p = poses.clone().requires_grad_(True)
     objective._containment(body(p)).sum().backward()
     assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
+
+
+def test_surface_samples_of_a_thinner_body_are_quiet(caplog):
+    """trimesh's even sampler warns when it keeps fewer points than asked; the fit asks for four times what it
+    keeps, so :func:`torchcap.mesh.even_surface_samples` holds that warning back and returns the same points."""
+    import logging
+
+    import numpy as np
+    import trimesh
+
+    from torchcap.fit import surface_samples
+    from torchcap.mesh import even_surface_samples
+
+    box = trimesh.creation.box((0.1, 0.2, 0.3))
+    with caplog.at_level(logging.WARNING, logger="trimesh"):
+        raw, _ = trimesh.sample.sample_surface_even(box, 10, seed=0)
+    assert len(raw) < 10 and "only got" in caplog.text  # the case is real
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="trimesh"):
+        quiet = even_surface_samples(box, 10, seed=0)
+    assert np.array_equal(quiet, raw) and caplog.text == ""
+    body = SimpleDummy()
+    with torch.no_grad():
+        body.radii[1:] *= 0.8  # a segment of this body keeps 190 of the 192 points asked for
+    with caplog.at_level(logging.WARNING, logger="trimesh"):
+        samples = surface_samples(body, 48)
+    assert caplog.text == ""
+    assert samples.shape == (14, 48, 3) and torch.isfinite(samples).all()
+    with caplog.at_level(logging.WARNING, logger="trimesh"):
+        logging.getLogger(trimesh.sample.__name__).warning("only got 1/2 samples!")  # the filter was removed
+    assert "only got 1/2" in caplog.text

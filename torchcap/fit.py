@@ -56,7 +56,7 @@ from torchcap.cameras import RigBatch, project, safe_depth
 from torchcap.distances import (assigned_sdf_local, assigned_sdf_rows, nearest_surface_local, safe_norm, to_local,
                                  to_local_padded)
 from torchcap.errors import TorchcapError
-from torchcap.mesh import solid_meshes
+from torchcap.mesh import even_surface_samples, solid_meshes
 from torchcap.mesh_body import MeshDummy, MeshSkeleton
 from torchcap.mesh_distances import nearest_field_segment, nearest_patch_face, posed_face_sq_distance
 
@@ -328,11 +328,9 @@ def surface_samples(body: SimpleDummy, per_segment: int) -> torch.Tensor:
 
 @lru_cache(maxsize=8)
 def _surface_samples(body: SimpleDummy, dims: tuple, per_segment: int) -> torch.Tensor:
-    import trimesh
-
     out = []
     for j, mesh in enumerate(solid_meshes(body, sections=32)):
-        pts, _ = trimesh.sample.sample_surface_even(mesh, per_segment * 4, seed=j)
+        pts = even_surface_samples(mesh, per_segment * 4, seed=j)
         idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
         out.append(torch.tensor(pts[idx], dtype=torch.float64))
     return torch.stack(out)

@@ -1,7 +1,8 @@
-"""Triangle meshes of posed dummies, for looking at them (trimesh; PLY/OBJ/GLB export)."""
+"""Triangle meshes of the dummies' solids (trimesh): posed for looking at them (PLY/OBJ/GLB export), and sampled."""
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -47,6 +48,26 @@ def solid_meshes(body: SimpleDummy, sections: int = 24) -> list[trimesh.Trimesh]
                            np.sin(np.linspace(0, 2 * np.pi, sections, endpoint=False))], -1)
         meshes.append(prism(float(body.radii[j]) * circle, float(body.lengths[j])))
     return meshes
+
+
+def even_surface_samples(mesh: trimesh.Trimesh, count: int, seed: int) -> np.ndarray:
+    """Up to ``count`` roughly evenly spaced points on ``mesh``, ``(n, 3)`` with ``n <= count`` (deterministic).
+
+    trimesh's rejection sampler (``sample_surface_even``) with its warning when it keeps fewer than ``count``
+    held back: callers ask for more points than they keep and handle a short answer themselves."""
+    quiet = _DropShortSampleWarning()
+    logger = logging.getLogger(trimesh.sample.__name__)  # the sampler's own logger
+    logger.addFilter(quiet)
+    try:
+        points, _ = trimesh.sample.sample_surface_even(mesh, count, seed=seed)
+    finally:
+        logger.removeFilter(quiet)
+    return points
+
+
+class _DropShortSampleWarning(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("only got ")
 
 
 def posture_mesh(body: SimpleDummy, pose: torch.Tensor, sections: int = 24) -> trimesh.Trimesh:

@@ -548,6 +548,7 @@ def _sample_patches(surface: dict, rest_joints: torch.Tensor, per_segment: int) 
     :meth:`MeshDummy.build_surface` returns them), computed with trimesh's even sampler (seeded per segment)."""
     import trimesh
 
+    from torchcap.mesh import even_surface_samples
     from torchcap.mesh_distances import face_segments
 
     vertices, all_faces = surface["vertices"], surface["faces"]
@@ -556,7 +557,7 @@ def _sample_patches(surface: dict, rest_joints: torch.Tensor, per_segment: int) 
     for j in range(N_SEGMENTS):
         faces = all_faces[fseg == j].numpy()
         patch = trimesh.Trimesh(vertices.numpy() - rest_joints[j].numpy(), faces, process=False)
-        pts, _ = trimesh.sample.sample_surface_even(patch, per_segment * 4, seed=j)
+        pts = even_surface_samples(patch, per_segment * 4, seed=j)
         if len(pts) < per_segment:
             pts, _ = trimesh.sample.sample_surface(patch, per_segment * 4, seed=j)
         idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
