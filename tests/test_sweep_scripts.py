@@ -1,0 +1,79 @@
+"""The scripts in ``sweeps/``: each imports against the current API, and the diagnostics run end to end when cut
+down to a few frames (their full runs take minutes and are quoted in the README)."""
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+from torchcap.motions import motion
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+NEEDS = {"open3d_side_by_side.py": "open3d"}  # optional packages a script needs
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(f"sweeps_{Path(name).stem}", SWEEPS / name)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def short_walk(name, body=None):
+    return motion(name, body)[:3]
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in SWEEPS.glob("*.py")))
+def test_script_imports(name):
+    if name in NEEDS:
+        pytest.importorskip(NEEDS[name])
+    assert callable(load(name).main)
+
+
+def table_rows(text: str) -> list[list[str]]:
+    rows = [line.strip("|").split("|") for line in text.splitlines() if line.startswith("| ")]
+    return [[cell.strip() for cell in row] for row in rows[2:]]  # without the header and its rule
+
+
+def test_limb_widths_runs(monkeypatch, capsys):
+    script = load("limb_widths.py")
+    monkeypatch.setattr(script, "motion", short_walk)
+    monkeypatch.setattr(script, "SCALES", (0.8, 1.0))
+    monkeypatch.setattr(script, "RIGS", ("P1+top",))
+    monkeypatch.setattr(script, "VOXELS_MM", (100,))
+    script.main()
+    rows = table_rows(capsys.readouterr().out)
+    assert [row[:3] for row in rows] == [["x0.8", "P1+top", "100"], ["x1", "P1+top", "100"]]
+    assert all(re.fullmatch(r"\d+\.\d\d / \d+\.\d\d", row[3]) for row in rows)
+    assert rows[0][3] != rows[1][3]  # another body, other hulls, another fit
+
+
+def test_lattice_offsets_runs(monkeypatch, capsys):
+    script = load("lattice_offsets.py")
+    monkeypatch.setattr(script, "motion", short_walk)
+    monkeypatch.setattr(script, "RIGS", ("P1+top",))
+    monkeypatch.setattr(script, "VOXELS_MM", (50,))
+    monkeypatch.setattr(script, "N_RANDOM", 2)
+    offsets = script.offsets()
+    assert offsets[0] == (0.0, 0.0, 0.0) and len(offsets) == 3
+    assert all(0.0 <= f < 1.0 for row in offsets[1:] for f in row) and offsets == script.offsets()  # seeded
+    script.main()
+    (row,) = table_rows(capsys.readouterr().out)
+    assert row[:2] == ["P1+top", "50"] and row[4] == "10.26"
+    mean, low, high = (float(v) for v in row[3].split(","))
+    assert low <= mean <= high
+
+
+def test_weights_floor_runs(monkeypatch, capsys):
+    script = load("weights_floor.py")
+    monkeypatch.setattr(script, "motion", short_walk)
+    monkeypatch.setattr(script, "STEPS", (2.0,))
+    monkeypatch.setattr(script, "CONVERGED", dict(max_iterations=20, rel_tol=1e-5, patience=30))
+    script.main()
+    out = capsys.readouterr().out
+    uniform = float(re.search(r"uniform weights: the minimum lies (\d+\.\d\d) mm", out).group(1))
+    lowest = float(re.search(r"lowest floor found: .*: (\d+\.\d\d) mm", out).group(1))
+    assert lowest <= uniform  # a change is only kept when it lowers the floor
+    assert [row[0] for row in table_rows(out)] == ["uniform", "lowest floor"]
+    assert len(script.segment_weights([1.0] * 8)) == 14
