@@ -63,20 +63,15 @@ def to_local_rows(points: torch.Tensor, rows: torch.Tensor, skeleton: Skeleton,
     m = local_transform(skeleton)  # (B, 4, J * 3)
     b, _, j3 = m.shape
     if segments is None:
-        if len(rows) and bool((rows.diff() >= 0).all()):  # the points of each row together (as fits hold them)
-            counts = torch.bincount(rows, minlength=b).tolist()
-            parts = [_affine(x, m[r]) for r, x in enumerate(points.split(counts)) if counts[r]]
-            return torch.cat(parts).reshape(points.shape[0], j3 // 3, 3)
         return _affine(points, m.index_select(0, rows)).reshape(points.shape[0], j3 // 3, 3)
     m = m.reshape(b, 4, j3 // 3, 3).permute(0, 2, 1, 3)  # (B, J, 4, 3)
     return _affine(points, m[rows, segments])
 
 
 def _affine(points: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """``[p, 1] @ m`` for points ``(P, 3)`` and matrices ``(4, K)`` or ``(P, 4, K)``: ``(P, K)``, summed in the order
+    """``[p, 1] @ m`` for points ``(P, 3)`` and their matrices ``(P, 4, K)``: ``(P, K)``, summed in the order
     and with the roundings of ``torch.bmm`` on matrices this small (its plain loop, ``((x m0 + y m1) + z m2) + m3``,
-    without fused multiply-adds; :func:`to_local_rows_reference` is the product itself), without gathering a
-    matrix per point where the points share one."""
+    without fused multiply-adds; :func:`to_local_rows_reference` is the product itself)."""
     x, y, z = points[:, 0:1], points[:, 1:2], points[:, 2:3]
     return ((x * m[..., 0, :] + y * m[..., 1, :]) + z * m[..., 2, :]) + m[..., 3, :]
 
