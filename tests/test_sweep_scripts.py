@@ -77,3 +77,57 @@ def test_weights_floor_runs(monkeypatch, capsys):
     assert lowest <= uniform  # a change is only kept when it lowers the floor
     assert [row[0] for row in table_rows(out)] == ["uniform", "lowest floor"]
     assert len(script.segment_weights([1.0] * 8)) == 14
+
+
+def dense_body_hull(body, pose, grid):
+    """Reference for ``exact_voxelization.body_hull``: every vertex of the whole lattice classified, then every
+    voxel (the rule of :func:`torchcap.carve.carve_reference`)."""
+    import torch
+
+    from torchcap.carve import CORNERS
+    from torchcap.distances import segment_sdf
+
+    nx, ny, nz = grid.shape
+    idx = torch.stack(torch.meshgrid(*(torch.arange(n + 1) for n in grid.shape), indexing="ij"), -1).reshape(-1, 3)
+    inside = (segment_sdf(body, body(pose[None]), grid.vertices(idx)[None])[0] <= 0).any(-1).reshape(nx + 1, ny + 1, nz + 1)
+    codes = torch.zeros(grid.shape, dtype=torch.long)
+    for b, (dx, dy, dz) in enumerate(CORNERS.tolist()):
+        codes |= inside[dx:dx + nx, dy:dy + ny, dz:dz + nz].to(torch.long) << b
+    boundary = (codes > 0) & (codes < 255)
+    return grid.centres(torch.nonzero(boundary)), int((codes == 255).sum()), codes[boundary]
+
+
+@pytest.mark.parametrize("voxel_mm, frame", [(100, 0), (70, 11), (120, 30)])
+def test_body_hull_matches_dense_reference(voxel_mm, frame):
+    import torch
+
+    from torchcap import SimpleDummy
+    from torchcap.grid import VoxelGrid
+
+    script = load("exact_voxelization.py")
+    body = SimpleDummy()
+    pose = motion("walk", body)[frame]
+    # a lattice whose corner is not a round number, so the cut-out box must keep the lattice exactly
+    grid = VoxelGrid.from_bounds((-2.013, -1.987, -0.031, 2.0, 2.0, 2.2), voxel_size=voxel_mm / 1000)
+    hull = script.body_hull(body, pose, grid)
+    centres, inner, codes = dense_body_hull(body, pose, grid)
+    order = lambda c: torch.argsort((c * 1e4).round().long() @ torch.tensor([10**10, 10**5, 1]))  # noqa: E731
+    assert hull.boundary_voxels == len(centres) > 0
+    torch.testing.assert_close(hull.boundary_centres[order(hull.boundary_centres)], centres[order(centres)],
+                               rtol=0, atol=1e-9)
+    assert torch.equal(hull.boundary_codes[order(hull.boundary_centres)], codes[order(centres)])
+    assert hull.inner_voxels == inner
+
+
+def test_exact_voxelization_runs(monkeypatch, capsys):
+    script = load("exact_voxelization.py")
+    monkeypatch.setattr(script, "motion", short_walk)
+    monkeypatch.setattr(script, "VOXELS_MM", (100,))
+    monkeypatch.setattr(script, "CONVERGED", dict(max_iterations=30, rel_tol=1e-5, patience=30))
+    script.main()
+    rows = table_rows(capsys.readouterr().out)
+    assert [row[:2] for row in rows] == [["100", "the body itself"], ["100", "P1+top"]] and rows[0][7] == "-"
+    body_ratio, hull_ratio = float(rows[0][2]), float(rows[1][2])
+    assert 0.8 < body_ratio < 1.3 and hull_ratio > body_ratio  # the visual hull holds more than the body
+    assert all(re.fullmatch(r"\d+\.\d\d / \d+\.\d\d \(arms \d+\.\d, legs \d+\.\d\)", cell) for row in rows
+               for cell in row[3:6])
