@@ -11,9 +11,11 @@ quantization is left. For each voxel size it prints, beside the same figures for
   torchcap's capture path starts from the truth), and
 - the walk tracked as capture tracks it (standing start at the hull's centroid, then frame to frame), with
   capture's stopping rule and converged hard, and
-- the ratio of D at the hard-tracked postures to D at the fits from the truth, on the same frames: below 1, the
-  tracker found postures that D rates as well as the basin about the truth or better, so a better minimiser of D
-  cannot bring the tracked postures nearer the truth.
+- the ratio of D at the hard-tracked postures to D at the fits from the truth, on the same frames: near or below 1,
+  the tracker found postures that D rates as well as the basin about the truth or better, so a better minimiser of
+  D would not bring the tracked postures nearer the truth.
+
+Tracking starts from the subject's true initial heading (frame 0's parameter 3), the one prior capture allows.
 """
 
 import torch
