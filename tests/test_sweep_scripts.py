@@ -6,6 +6,7 @@ import re
 from pathlib import Path
 
 import pytest
+import torch
 
 from torchcap.motions import motion
 
@@ -82,14 +83,13 @@ def test_weights_floor_runs(monkeypatch, capsys):
 def dense_body_hull(body, pose, grid):
     """Reference for ``exact_voxelization.body_hull``: every vertex of the whole lattice classified, then every
     voxel (the rule of :func:`torchcap.carve.carve_reference`)."""
-    import torch
-
     from torchcap.carve import CORNERS
     from torchcap.distances import segment_sdf
 
     nx, ny, nz = grid.shape
     idx = torch.stack(torch.meshgrid(*(torch.arange(n + 1) for n in grid.shape), indexing="ij"), -1).reshape(-1, 3)
-    inside = (segment_sdf(body, body(pose[None]), grid.vertices(idx)[None])[0] <= 0).any(-1).reshape(nx + 1, ny + 1, nz + 1)
+    sdf = segment_sdf(body, body(pose[None]), grid.vertices(idx)[None])[0]
+    inside = (sdf <= 0).any(-1).reshape(nx + 1, ny + 1, nz + 1)
     codes = torch.zeros(grid.shape, dtype=torch.long)
     for b, (dx, dy, dz) in enumerate(CORNERS.tolist()):
         codes |= inside[dx:dx + nx, dy:dy + ny, dz:dz + nz].to(torch.long) << b
@@ -97,10 +97,14 @@ def dense_body_hull(body, pose, grid):
     return grid.centres(torch.nonzero(boundary)), int((codes == 255).sum()), codes[boundary]
 
 
+def lattice_order(centres: torch.Tensor) -> torch.Tensor:
+    """A permutation sorting ``(N, 3)`` centres by x, then y, then z (rounded to 0.1 mm)."""
+    key = (centres * 1e4).round().long()
+    return torch.argsort(key @ torch.tensor([10**10, 10**5, 1]))
+
+
 @pytest.mark.parametrize("voxel_mm, frame", [(100, 0), (70, 11), (120, 30)])
 def test_body_hull_matches_dense_reference(voxel_mm, frame):
-    import torch
-
     from torchcap import SimpleDummy
     from torchcap.grid import VoxelGrid
 
@@ -111,11 +115,10 @@ def test_body_hull_matches_dense_reference(voxel_mm, frame):
     grid = VoxelGrid.from_bounds((-2.013, -1.987, -0.031, 2.0, 2.0, 2.2), voxel_size=voxel_mm / 1000)
     hull = script.body_hull(body, pose, grid)
     centres, inner, codes = dense_body_hull(body, pose, grid)
-    order = lambda c: torch.argsort((c * 1e4).round().long() @ torch.tensor([10**10, 10**5, 1]))  # noqa: E731
     assert hull.boundary_voxels == len(centres) > 0
-    torch.testing.assert_close(hull.boundary_centres[order(hull.boundary_centres)], centres[order(centres)],
-                               rtol=0, atol=1e-9)
-    assert torch.equal(hull.boundary_codes[order(hull.boundary_centres)], codes[order(centres)])
+    mine, theirs = lattice_order(hull.boundary_centres), lattice_order(centres)
+    torch.testing.assert_close(hull.boundary_centres[mine], centres[theirs], rtol=0, atol=1e-9)
+    assert torch.equal(hull.boundary_codes[mine], codes[theirs])
     assert hull.inner_voxels == inner
 
 
