@@ -22,7 +22,7 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import CORNERS, Hull, carve
+from torchcap.carve import Hull, carve, hull_from_vertices
 from torchcap.distances import bounding_radii, segment_sdf
 from torchcap.fit import FitConfig, Objective, capture, fit, make_targets
 from torchcap.grid import VoxelGrid
@@ -40,8 +40,8 @@ CONVERGED = dict(max_iterations=400, rel_tol=1e-5, patience=30)
 def body_hull(body: SimpleDummy, pose: torch.Tensor, grid: VoxelGrid) -> Hull:
     """The hull of the dummy itself at ``pose`` ``(32,)`` on ``grid``'s lattice (cut to a box about the body).
 
-    A vertex is internal when its signed distance to some solid is <= 0; codes, boundary and inner voxels
-    follow :func:`torchcap.carve.carve_reference`'s rule.
+    A vertex is internal when its signed distance to some solid is <= 0; voxels are classified by
+    :func:`torchcap.carve.hull_from_vertices`, the carver's reference rule.
     """
     sk = body(pose[None])
     reach = float(bounding_radii(body).max())
@@ -57,14 +57,7 @@ def body_hull(body: SimpleDummy, pose: torch.Tensor, grid: VoxelGrid) -> Hull:
     inside = torch.zeros(len(points), dtype=torch.bool)
     for chunk in torch.arange(len(points)).split(200_000):
         inside[chunk] = (segment_sdf(body, sk, points[chunk][None])[0] <= 0).any(-1)
-    vert = inside.reshape(*(n + 1 for n in shape))
-    codes = torch.zeros(shape, dtype=torch.long)
-    for b, (dx, dy, dz) in enumerate(CORNERS.tolist()):
-        codes |= vert[dx:dx + shape[0], dy:dy + shape[1], dz:dz + shape[2]].to(torch.long) << b
-    inner, boundary = codes == 255, (codes > 0) & (codes < 255)
-    i_index = torch.nonzero(inner)
-    return Hull(sub, torch.nonzero(boundary), codes[boundary], i_index, torch.zeros(len(i_index), dtype=torch.long),
-                int(inner.sum()))
+    return hull_from_vertices(inside.reshape(*(n + 1 for n in shape)), sub)
 
 
 def summary(body, truth, fitted) -> str:

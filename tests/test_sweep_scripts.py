@@ -82,19 +82,13 @@ def test_weights_floor_runs(monkeypatch, capsys):
 
 def dense_body_hull(body, pose, grid):
     """Reference for ``exact_voxelization.body_hull``: every vertex of the whole lattice classified, then every
-    voxel (the rule of :func:`torchcap.carve.carve_reference`)."""
-    from torchcap.carve import CORNERS
+    voxel by the carver's reference rule (:func:`torchcap.carve.hull_from_vertices`)."""
+    from torchcap.carve import hull_from_vertices
     from torchcap.distances import segment_sdf
 
-    nx, ny, nz = grid.shape
     idx = torch.stack(torch.meshgrid(*(torch.arange(n + 1) for n in grid.shape), indexing="ij"), -1).reshape(-1, 3)
     sdf = segment_sdf(body, body(pose[None]), grid.vertices(idx)[None])[0]
-    inside = (sdf <= 0).any(-1).reshape(nx + 1, ny + 1, nz + 1)
-    codes = torch.zeros(grid.shape, dtype=torch.long)
-    for b, (dx, dy, dz) in enumerate(CORNERS.tolist()):
-        codes |= inside[dx:dx + nx, dy:dy + ny, dz:dz + nz].to(torch.long) << b
-    boundary = (codes > 0) & (codes < 255)
-    return grid.centres(torch.nonzero(boundary)), int((codes == 255).sum()), codes[boundary]
+    return hull_from_vertices((sdf <= 0).any(-1).reshape(*(n + 1 for n in grid.shape)), grid)
 
 
 def lattice_order(centres: torch.Tensor) -> torch.Tensor:
@@ -114,12 +108,13 @@ def test_body_hull_matches_dense_reference(voxel_mm, frame):
     # a lattice whose corner is not a round number, so the cut-out box must keep the lattice exactly
     grid = VoxelGrid.from_bounds((-2.013, -1.987, -0.031, 2.0, 2.0, 2.2), voxel_size=voxel_mm / 1000)
     hull = script.body_hull(body, pose, grid)
-    centres, inner, codes = dense_body_hull(body, pose, grid)
+    dense = dense_body_hull(body, pose, grid)
+    centres = dense.boundary_centres
     assert hull.boundary_voxels == len(centres) > 0
     mine, theirs = lattice_order(hull.boundary_centres), lattice_order(centres)
     torch.testing.assert_close(hull.boundary_centres[mine], centres[theirs], rtol=0, atol=1e-9)
-    assert torch.equal(hull.boundary_codes[mine], codes[theirs])
-    assert hull.inner_voxels == inner
+    assert torch.equal(hull.boundary_codes[mine], dense.boundary_codes[theirs])
+    assert hull.inner_voxels == dense.inner_voxels
 
 
 def test_exact_voxelization_runs(monkeypatch, capsys):

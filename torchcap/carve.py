@@ -353,7 +353,12 @@ def carve_reference(masks: torch.Tensor, rig: Rig, grid: VoxelGrid) -> Hull:
         masks: ``(C, H, W)`` booleans (padded to the largest camera).
         rig: the ``C`` cameras; grid: the lattice.
     """
-    vert = reference_vertices(masks, rig, grid)
+    return hull_from_vertices(reference_vertices(masks, rig, grid), grid)
+
+
+def hull_from_vertices(vert: torch.Tensor, grid: VoxelGrid) -> Hull:
+    """The hull of dense internal vertex flags ``(X+1, Y+1, Z+1)`` on ``grid``: every voxel classified by its
+    eight vertices (inner when all are internal, boundary when some are), inner voxels as blocks of one."""
     codes = torch.zeros(grid.shape, dtype=torch.long)
     for b, (dx, dy, dz) in enumerate(CORNERS.tolist()):
         sub = vert[dx:dx + grid.shape[0], dy:dy + grid.shape[1], dz:dz + grid.shape[2]]
