@@ -14,14 +14,14 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch, look_at_rotation, make_rig
-from torchcap.carve import carve
-from torchcap.distances import nearest_surface
-from torchcap.fit import FitConfig, fit, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.bodies.simple.distances import nearest_surface
+from torchcap.fitting import FitConfig, fit, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import part_errors, posture_error
-from torchcap.motions import motion
-from torchcap.rigs import DTYPE, box_corners, fit_focal, preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import DTYPE, box_corners, fit_focal, preset
+from torchcap.bodies.simple.silhouettes import render
 
 
 def dense_rig(n_ring: int = 24, radius: float = 3.0):

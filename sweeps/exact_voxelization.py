@@ -22,16 +22,16 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import Hull, carve, hull_from_vertices
-from torchcap.distances import bounding_radii, segment_sdf
-from torchcap.fit import FitConfig, Objective, capture, fit, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import Hull, carve, hull_from_vertices
+from torchcap.bodies.simple.distances import bounding_radii, segment_sdf
+from torchcap.fitting import FitConfig, Objective, capture, fit, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import part_errors, posture_error
-from torchcap.motions import motion
-from torchcap.paper import published
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
-from torchcap.volume import union_volume
+from torchcap.bodies.simple.motions import motion
+from torchcap.report.paper import published
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
+from torchcap.bodies.simple.volume import union_volume
 
 VOXELS_MM = (50, 35, 20)
 CONVERGED = dict(max_iterations=400, rel_tol=1e-5, patience=30)
@@ -41,7 +41,7 @@ def body_hull(body: SimpleDummy, pose: torch.Tensor, grid: VoxelGrid) -> Hull:
     """The hull of the dummy itself at ``pose`` ``(32,)`` on ``grid``'s lattice (cut to a box about the body).
 
     A vertex is internal when its signed distance to some solid is <= 0; voxels are classified by
-    :func:`torchcap.carve.hull_from_vertices`, the carver's reference rule.
+    :func:`torchcap.carving.carve.hull_from_vertices`, the carver's reference rule.
     """
     sk = body(pose[None])
     reach = float(bounding_radii(body).max())

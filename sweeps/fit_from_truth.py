@@ -8,13 +8,13 @@ minimum lies from the true posture), not capture accuracy; nothing in torchcap's
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.fit import FitConfig, fit, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.fitting import FitConfig, fit, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import posture_error
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 
     python sweeps/lattice_offsets.py
 
-torchcap's grids start at the studio's corner (``torchcap.rigs.STUDIO_BOUNDS``), so every voxel size has one
+torchcap's grids start at the studio's corner (``torchcap.cameras.presets.STUDIO_BOUNDS``), so every voxel size has one
 fixed lattice. The paper's tracker anchors its lattice at a random internal point of the first frame (section
 3.3), so its Table 1 is one draw over lattice placements. This carves the walk on the fixed lattice and on eight
 lattices shifted by random fractions of a voxel along each axis (seeded, so the same on every run), tracks each
@@ -15,14 +15,14 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.fit import FitConfig, capture, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.fitting import FitConfig, capture, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import posture_error
-from torchcap.motions import motion
-from torchcap.paper import published
-from torchcap.rigs import STUDIO_BOUNDS, preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.report.paper import published
+from torchcap.cameras.presets import STUDIO_BOUNDS, preset
+from torchcap.bodies.simple.silhouettes import render
 
 RIGS = ("P1+top", "P1")
 VOXELS_MM = (50, 35)

@@ -3,7 +3,7 @@
     python sweeps/limb_widths.py
 
 The paper gives its dummy's widths only as "the average measurements of the male population"; ours follow
-adult male anthropometry (``torchcap.body.SEGMENTS``). This scales every limb's radius (all segments but the
+adult male anthropometry (``torchcap.bodies.simple.model.SEGMENTS``). This scales every limb's radius (all segments but the
 breast, whose section is set apart) by a factor, renders the walk with that body, carves it at 50 and 35 mm and
 tracks it with the paper's objective, as capture does (from the standing posture; the truth is read only to
 score). Thinner limbs leave gaps between the legs and beside the trunk that the hull can keep open.
@@ -13,13 +13,13 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.fit import FitConfig, capture, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.fitting import FitConfig, capture, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import part_errors, posture_error
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 SCALES = (0.8, 0.9, 1.0, 1.25)
 RIGS = ("P1+top", "P1")

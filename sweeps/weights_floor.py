@@ -17,13 +17,13 @@ import time
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.fit import FitConfig, capture, fit, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.fitting import FitConfig, capture, fit, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import posture_error
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 GROUPS = ("breast", "neck", "shoulders", "upper arms", "forearms", "pelvis", "thighs", "shanks")
 GROUP_OF_SEGMENT = (0, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7)

@@ -10,13 +10,13 @@ from pathlib import Path
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.fit import DEFAULT_WEIGHTS, FitConfig, capture, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.carving.carve import carve
+from torchcap.fitting import DEFAULT_WEIGHTS, FitConfig, capture, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.metrics import part_errors, posture_error
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 
 def candidates(body):
@@ -59,7 +59,7 @@ def main() -> None:
     per_size = ", ".join(f"{min(means, key=lambda n: means[n][i])} at {mm} mm" for i, mm in enumerate((50, 35)))
     lines += ["", f"Lowest sum of the two means: {best} ({' and '.join(f'{e:.2f}' for e in means[best])} mm); "
               f"lowest at each voxel size: {per_size}.",
-              "", "Weights in use (torchcap.fit.DEFAULT_WEIGHTS): " + ", ".join(f"{w:.3g}" for w in DEFAULT_WEIGHTS), ""]
+              "", "Weights in use (torchcap.fitting.DEFAULT_WEIGHTS): " + ", ".join(f"{w:.3g}" for w in DEFAULT_WEIGHTS), ""]
     Path(args.out).write_text("\n".join(lines))
 
 

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.body import N_PARAMS, SEGMENT_NAMES, param_index, parameter_names
+from torchcap.bodies.simple.model import N_PARAMS, SEGMENT_NAMES, param_index, parameter_names
 from torchcap.testing import random_poses
 
 
@@ -99,7 +99,7 @@ def test_limits_clamp_and_penalty(body):
 
 def reference_forward(body, poses):
     """The obvious loop: one segment at a time, rotations from axis_rotation."""
-    from torchcap.body import SEGMENTS
+    from torchcap.bodies.simple.model import SEGMENTS
     from torchcap.rotations import axis_rotation
 
     rot = [axis_rotation("z", poses[:, 3]) @ axis_rotation("y", poses[:, 4]) @ axis_rotation("x", poses[:, 5])]

@@ -3,9 +3,9 @@ import math
 import pytest
 import torch
 
-from torchcap.calibration import read_calibration, write_calibration
+from torchcap.cameras.calibration import read_calibration, write_calibration
 from torchcap.errors import TorchcapError
-from torchcap.rigs import preset
+from torchcap.cameras.presets import preset
 from torchcap.testing import random_rig
 
 GOOD = """

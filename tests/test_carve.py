@@ -7,10 +7,10 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import DTYPE, RigBatch, make_rig
-from torchcap.carve import Hull, attribute_inner, boundary_components, carve, carve_reference, distort_bounds
-from torchcap.grid import VoxelGrid
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.carving.carve import Hull, attribute_inner, boundary_components, carve, carve_reference, distort_bounds
+from torchcap.carving.grid import VoxelGrid
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 from torchcap.testing import random_masks, random_rig
 
 KINDS = ["blobs", "noise", "full", "empty"]

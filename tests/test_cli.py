@@ -11,13 +11,13 @@ import pytest
 import torch
 from PIL import Image
 
-from torchcap.calibration import read_calibration
-from torchcap.carve import carve_reference
+from torchcap.cameras.calibration import read_calibration
+from torchcap.carving.carve import carve_reference
 from torchcap.cli import main
-from torchcap.grid import VoxelGrid
+from torchcap.carving.grid import VoxelGrid
 from torchcap.io import read_poses
-from torchcap.motions import MOTIONS
-from torchcap.rigs import PRESETS
+from torchcap.bodies.simple.motions import MOTIONS
+from torchcap.cameras.presets import PRESETS
 
 
 def run(capsys, *argv):
@@ -109,7 +109,7 @@ note = "made by hand"
 
 def _render_hand_made(tmp_path, formats=("L", "RGB", "1")):
     from torchcap import SimpleDummy
-    from torchcap.silhouettes import render
+    from torchcap.bodies.simple.silhouettes import render
 
     calib = tmp_path / "calibration.toml"
     calib.write_text(HAND_MADE)

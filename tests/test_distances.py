@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.distances import (axis_distance, nearest_surface, segment_sdf, surface_distance, to_local,
+from torchcap.bodies.simple.distances import (axis_distance, nearest_surface, segment_sdf, surface_distance, to_local,
                                  to_local_padded, to_local_rows)
 from torchcap.testing import random_poses
 
@@ -173,8 +173,8 @@ def test_to_local_rows_is_the_gathered_product_to_the_last_bit(seed):
     """``to_local_rows`` sums ``[p, 1] @ M`` elementwise in the order and roundings of ``torch.bmm`` on these small
     matrices: the values of one gathered product per point, bit for bit, with the points grouped by row or not,
     in every segment or one, in both dtypes, and with the same gradient."""
-    from torchcap.distances import to_local_rows_reference
-    from torchcap.fit import deterministic
+    from torchcap.bodies.simple.distances import to_local_rows_reference
+    from torchcap.fitting import deterministic
 
     body = SimpleDummy()
     gen = torch.Generator().manual_seed(40 + seed)
@@ -217,7 +217,7 @@ def test_assigned_sdf_rows_matches_autograd_reference(dtype):
     """The fit's distance to the assigned segment, with its written-out backward, against autograd through the
     obvious operations: values and gradients with respect to the postures, over many random cases, with the
     local coordinates computed inside or handed in."""
-    from torchcap.distances import assigned_sdf_rows, assigned_sdf_rows_reference
+    from torchcap.bodies.simple.distances import assigned_sdf_rows, assigned_sdf_rows_reference
 
     body = SimpleDummy()
     gen = torch.Generator().manual_seed(21)
@@ -241,7 +241,7 @@ def test_assigned_sdf_rows_matches_autograd_reference(dtype):
 
 def test_assigned_sdf_gradient_matches_autograd_in_local_coordinates():
     """The written-out gradient equals autograd's (float64) wherever the distance is smooth, in every segment."""
-    from torchcap.distances import assigned_sdf_local, assigned_sdf_local_with_gradient
+    from torchcap.bodies.simple.distances import assigned_sdf_local, assigned_sdf_local_with_gradient
 
     body = SimpleDummy()
     gen = torch.Generator().manual_seed(22)
@@ -262,7 +262,7 @@ def test_assigned_sdf_gradient_matches_autograd_in_local_coordinates():
 def test_assigned_sdf_gradient_hand_checked():
     """Gradients worked out by hand: radial beside a limb, axial beyond its cap, diagonal off its rim, and the
     trunk's flat face, rounded corner and inside (the nearest face)."""
-    from torchcap.distances import assigned_sdf_local_with_gradient
+    from torchcap.bodies.simple.distances import assigned_sdf_local_with_gradient
 
     body = SimpleDummy()
     j = 4  # right upper arm: radius 0.045, length 0.30
@@ -291,7 +291,7 @@ def test_assigned_sdf_gradient_hand_checked():
 def test_assigned_sdf_gradient_finite_on_degenerate_points(dtype):
     """Points where the distance is not smooth (on axes, surfaces, rims, the trunk's corners and centre line,
     the frames' origins): finite gradients, with respect to the points' coordinates and the postures."""
-    from torchcap.distances import assigned_sdf_local_with_gradient, assigned_sdf_rows
+    from torchcap.bodies.simple.distances import assigned_sdf_local_with_gradient, assigned_sdf_rows
 
     body = SimpleDummy()
     hx, hy, rc = body.trunk

@@ -8,18 +8,18 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch, project
-from torchcap.carve import carve
+from torchcap.carving.carve import carve
 from torchcap.cli import main
-from torchcap.fit import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
+from torchcap.fitting import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
                           make_targets)
-from torchcap.distances import axis_distance, segment_sdf, surface_distance
+from torchcap.bodies.simple.distances import axis_distance, segment_sdf, surface_distance
 from torchcap.errors import TorchcapError
-from torchcap.grid import VoxelGrid
+from torchcap.carving.grid import VoxelGrid
 from torchcap.io import read_poses
 from torchcap.metrics import posture_error
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 
 @pytest.fixture(scope="module")
@@ -261,7 +261,7 @@ def test_config_validation():
 
 
 def test_step_defaults_per_objective():
-    from torchcap.fit import (CONTAINMENT_WEIGHT, MESH_PAPER_TRACKING, SIMPLE_IMPROVED_TRACKING, STEP_DEFAULTS,
+    from torchcap.fitting import (CONTAINMENT_WEIGHT, MESH_PAPER_TRACKING, SIMPLE_IMPROVED_TRACKING, STEP_DEFAULTS,
                               STOP_DEFAULTS)
 
     for objective, (lr, decay) in STEP_DEFAULTS.items():
@@ -306,14 +306,14 @@ def test_targets_keep_the_largest_component_unless_asked():
 
 DETERMINISM = """
 import hashlib
-import torchcap.fit as F
+import torchcap.fitting as F
 from torchcap import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
-from torchcap.grid import VoxelGrid
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.carving.carve import carve
+from torchcap.carving.grid import VoxelGrid
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 body = SimpleDummy()
 poses = motion("walk", body)[:1]
 hulls = []
@@ -421,14 +421,14 @@ def test_containment_term_against_pointwise_reference(tau):
 
 def test_surface_samples_of_a_thinner_body_are_quiet(caplog):
     """trimesh's even sampler warns when it keeps fewer points than asked; the fit asks for four times what it
-    keeps, so :func:`torchcap.mesh.even_surface_samples` holds that warning back and returns the same points."""
+    keeps, so :func:`torchcap.bodies.simple.meshes.even_surface_samples` holds that warning back and returns the same points."""
     import logging
 
     import numpy as np
     import trimesh
 
-    from torchcap.fit import surface_samples
-    from torchcap.mesh import even_surface_samples
+    from torchcap.fitting import surface_samples
+    from torchcap.bodies.simple.meshes import even_surface_samples
 
     box = trimesh.creation.box((0.1, 0.2, 0.3))
     with caplog.at_level(logging.WARNING, logger="trimesh"):

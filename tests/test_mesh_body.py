@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.mesh_body import (HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, SHIPPED_SAMPLES, MeshDummy, _bind_vertices,
+from torchcap.bodies.mesh.model import (HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, SHIPPED_SAMPLES, MeshDummy, _bind_vertices,
                                 _sample_patches, load_surface, write_surface)
 from torchcap.rotations import axis_rotation
 
@@ -94,7 +94,7 @@ def test_shipped_surface_is_the_union_of_the_solids(dummy):
 
 
 def test_shipped_patch_samples_lie_on_their_patches(dummy):
-    from torchcap.mesh_distances import face_segments, point_triangle
+    from torchcap.bodies.mesh.distances import face_segments, point_triangle
 
     fseg = face_segments(dummy.faces, dummy.vertex_segments)
     shipped = load_surface()
@@ -191,7 +191,7 @@ def test_volume_matches_a_lattice_count(dummy, which):
 
 
 def test_vertex_error_hand_checked(dummy):
-    from torchcap.mesh_body import vertex_error
+    from torchcap.bodies.mesh.model import vertex_error
 
     pose = dummy.standing_pose()[None]
     moved = pose.clone()

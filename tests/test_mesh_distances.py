@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.distances import to_local_rows
-from torchcap.mesh_body import MeshDummy
-from torchcap.mesh_distances import (_nearest_node, closest_on_faces, face_sq_distance, face_table, field_sq_distance,
+from torchcap.bodies.simple.distances import to_local_rows
+from torchcap.bodies.mesh.model import MeshDummy
+from torchcap.bodies.mesh.distances import (_nearest_node, closest_on_faces, face_sq_distance, face_table, field_sq_distance,
                                      field_sq_distance_all, nearest_field_segment, nearest_patch_face,
                                      patch_distances_reference, patch_sq_distance, point_triangle,
                                      posed_face_sq_distance)
@@ -290,7 +290,7 @@ def test_pruned_assignment_is_the_dense_one_to_the_last_bit(dummy, seed):
     postures, points near the surface and far from it (up to 1.5 m: beyond some or every lattice box), points
     exactly on a box face and points reached through a pair beyond its box, it chooses exactly the segments of
     interpolating every pair, in both dtypes."""
-    from torchcap.mesh_distances import nearest_field_segment_dense
+    from torchcap.bodies.mesh.distances import nearest_field_segment_dense
 
     gen = torch.Generator().manual_seed(100 + seed)
     noise = (0.01, 0.05, 0.15, 0.3, 0.02, 0.08)[seed]
@@ -323,7 +323,7 @@ def test_pruned_assignment_is_the_dense_one_to_the_last_bit(dummy, seed):
 def test_boundary_floor_bounds_every_value_on_the_lattice_boxes(dummy):
     """No value interpolated on a segment's lattice box (the projection of every point beyond it) is below its
     floor: random points on all six faces of every box, by the reference interpolation."""
-    from torchcap.mesh_distances import _boundary_floor
+    from torchcap.bodies.mesh.distances import _boundary_floor
 
     fields = dummy.fields
     gen = torch.Generator().manual_seed(5)

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from torchcap.mesh_body import MeshDummy
-from torchcap.mesh_motions import FLOOR_CLEARANCE, MOTIONS, motion
+from torchcap.bodies.mesh.model import MeshDummy
+from torchcap.bodies.mesh.motions import FLOOR_CLEARANCE, MOTIONS, motion
 
 LENGTHS = {"walk": 42, "circular-walk": 80, "run": 42, "gymnastics": 40}
 

@@ -9,16 +9,16 @@ import torch
 from torchcap import MeshDummy
 from torchcap.bodies import parameter_names, segment_names
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve
+from torchcap.carving.carve import carve
 from torchcap.cli import main
-from torchcap.fit import FitConfig, FitTargets, Objective, fit, initial_posture, make_targets
-from torchcap.grid import VoxelGrid
+from torchcap.fitting import FitConfig, FitTargets, Objective, fit, initial_posture, make_targets
+from torchcap.carving.grid import VoxelGrid
 from torchcap.io import read_poses
-from torchcap.mesh_body import vertex_error
-from torchcap.mesh_motions import motion
-from torchcap.mesh_render import render_mesh_camera
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.bodies.mesh.model import vertex_error
+from torchcap.bodies.mesh.motions import motion
+from torchcap.bodies.mesh.render import render_mesh_camera
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 from torchcap.sweep import MESH_RESULT_COLUMNS, run
 
 
@@ -59,7 +59,7 @@ def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
     for objective in ("paper", "axis", "improved"):
         targets = _targets(on_surface)
         if objective == "improved":
-            from torchcap.fit import silhouette_distance_maps
+            from torchcap.fitting import silhouette_distance_maps
 
             targets = FitTargets(targets.points, targets.valid, silhouette_distance_maps(masks), torch.zeros(1, dtype=torch.long), rigs)
         obj = Objective(dummy, targets, FitConfig(objective=objective).resolved())

@@ -6,9 +6,9 @@ import torch
 
 from torchcap.cameras import Rig, pixel_rays
 from torchcap.errors import TorchcapError
-from torchcap.mesh_body import MeshDummy
-from torchcap.mesh_render import back_facing, render_mesh, render_mesh_camera
-from torchcap.rigs import preset
+from torchcap.bodies.mesh.model import MeshDummy
+from torchcap.bodies.mesh.render import back_facing, render_mesh, render_mesh_camera
+from torchcap.cameras.presets import preset
 
 
 @pytest.fixture(scope="module")

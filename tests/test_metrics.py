@@ -6,9 +6,9 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.body import SEGMENT_NAMES, param_index
+from torchcap.bodies.simple.model import SEGMENT_NAMES, param_index
 from torchcap.metrics import mean_axis_distance, part_errors, posture_error, summary
-from torchcap.motions import motion
+from torchcap.bodies.simple.motions import motion
 from torchcap.testing import random_poses
 
 

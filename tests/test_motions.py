@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.distances import segment_sdf
-from torchcap.motions import MOTIONS, motion
+from torchcap.bodies.simple.distances import segment_sdf
+from torchcap.bodies.simple.motions import MOTIONS, motion
 
 FRAMES = {"walk": 42, "run": 32, "gymnastics": 40, "circular-walk": 80}
 

@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
-from torchcap.motions import MOTIONS, motion
-from torchcap.rigs import PRESETS, STUDIO_BOUNDS, preset, preset_rigs, sees_box
+from torchcap.bodies.simple.motions import MOTIONS, motion
+from torchcap.cameras.presets import PRESETS, STUDIO_BOUNDS, preset, preset_rigs, sees_box
 from torchcap.errors import TorchcapError
 
 

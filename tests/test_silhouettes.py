@@ -7,10 +7,10 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.cameras import DTYPE, make_rig, nearest_pixel, pixel_rays, project
-from torchcap.distances import segment_sdf
-from torchcap.mesh import solid_meshes
-from torchcap.rigs import preset
-from torchcap.silhouettes import BOX, CYLINDER, Primitives, dummy_primitives, ray_hits, render, render_camera
+from torchcap.bodies.simple.distances import segment_sdf
+from torchcap.bodies.simple.meshes import solid_meshes
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import BOX, CYLINDER, Primitives, dummy_primitives, ray_hits, render, render_camera
 from torchcap.testing import random_poses, random_rig
 
 

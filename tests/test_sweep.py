@@ -13,12 +13,12 @@ import pytest
 import torch
 from PIL import Image
 
-from torchcap.body import SEGMENT_NAMES, parameter_names
-from torchcap.calibration import write_calibration
+from torchcap.bodies.simple.model import SEGMENT_NAMES, parameter_names
+from torchcap.cameras.calibration import write_calibration
 from torchcap.cli import main
 from torchcap.errors import TorchcapError
 from torchcap.report import write_report
-from torchcap.rigs import preset
+from torchcap.cameras.presets import preset
 from torchcap.fingerprint import code_fingerprint, code_text, package_fingerprint
 from torchcap.sweep import RESULT_COLUMNS, Store, _camera_subset, load_config, parse_config, plan, run
 
@@ -91,10 +91,10 @@ def test_rerun_skips_finished_work(small, capsys):
 
 def test_rig_inside_another_reuses_its_silhouettes(small):
     """P1's cameras are P1+top's first four: the sweep takes P1's silhouettes from P1+top's render."""
-    from torchcap.body import SimpleDummy
-    from torchcap.motions import motion
-    from torchcap.rigs import preset_rigs
-    from torchcap.silhouettes import render
+    from torchcap.bodies.simple.model import SimpleDummy
+    from torchcap.bodies.simple.motions import motion
+    from torchcap.cameras.presets import preset_rigs
+    from torchcap.bodies.simple.silhouettes import render
 
     poses = motion("walk")[:2]
     small_rig, big_rig, other = (preset_rigs(r, poses) for r in ("P1", "P1+top", "P2"))
@@ -208,28 +208,31 @@ def test_code_fingerprint_covers_the_code_that_computes_rows(tmp_path):
     shutil.copytree(Path(fingerprint.__file__).resolve().parent, root)
     first = package_fingerprint(root)
     assert first == code_fingerprint() and len(first) == 16
-    for name in fingerprint.PRESENTATION_MODULES:
-        (root / name).write_text((root / name).read_text() + "\nx = 1  # presentation only\n")
+    for name in fingerprint.PRESENTATION_MODULES:  # a module, or a folder of them
+        for path in [root / name] if (root / name).is_file() else sorted((root / name).rglob("*.py")):
+            path.write_text(path.read_text() + "\nx = 1  # presentation only\n")
     (root / "__pycache__").mkdir(exist_ok=True)
     (root / "__pycache__" / "fit.cpython-311.pyc").write_bytes(b"stale")
     assert package_fingerprint(root) == first
-    fit_py = (root / "fit.py").read_text()
+    fit_name = next(p.relative_to(root).as_posix() for p in sorted(root.rglob("*.py"))
+                    if "huber_m: float = 0.025" in p.read_text())  # the module of FitConfig
+    fit_py = (root / fit_name).read_text()
     documented = fit_py.replace('"""Options of a fit;', '"""Options of a fit (edited);', 1).replace(
         "\ndef ", "\n# a new comment\n\ndef ", 1)
     assert documented != fit_py
-    (root / "fit.py").write_text(documented)
+    (root / fit_name).write_text(documented)
     assert package_fingerprint(root) == first  # documentation only
-    (root / "fit.py").write_text(fit_py)
-    for name, edit in (("fit.py", lambda b: b.replace(b"huber_m: float = 0.025", b"huber_m: float = 0.026", 1)),
-                       ("fit.py", lambda b: b + b"\nX = 1\n"),
-                       ("data/mesh_dummy_surface.npz", lambda b: b + b"\n")):
+    (root / fit_name).write_text(fit_py)
+    for name, edit in ((fit_name, lambda b: b.replace(b"huber_m: float = 0.025", b"huber_m: float = 0.026", 1)),
+                       (fit_name, lambda b: b + b"\nX = 1\n"),
+                       ("bodies/mesh/data/mesh_dummy_surface.npz", lambda b: b + b"\n")):
         saved = (root / name).read_bytes()
         assert edit(saved) != saved
         (root / name).write_bytes(edit(saved))
         assert package_fingerprint(root) != first
         (root / name).write_bytes(saved)
     assert package_fingerprint(root) == first
-    (root / "fit.py").rename(root / "fit2.py")  # a file's name counts too
+    (root / fit_name).rename(root / fit_name.replace(".py", "2.py"))  # a file's name counts too
     assert package_fingerprint(root) != first
 
 
@@ -514,7 +517,7 @@ def test_report_statistics_and_paper_values_on_a_hand_made_table(tmp_path):
                           "true_volume_m3": 0.06, "render_ms": 40.0, "carve_ms": 4.0, "fit_ms": 100.0})
     for name in SEGMENT_NAMES:
         table[name] = 10.0
-    from torchcap.motions import motion
+    from torchcap.bodies.simple.motions import motion
 
     truth = motion("walk").numpy()
     for k, name in enumerate(parameter_names()):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchcap.motions import motion
+from torchcap.bodies.simple.motions import motion
 
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 NEEDS = {"open3d_side_by_side.py": "open3d"}  # optional packages a script needs
@@ -82,9 +82,9 @@ def test_weights_floor_runs(monkeypatch, capsys):
 
 def dense_body_hull(body, pose, grid):
     """Reference for ``exact_voxelization.body_hull``: every vertex of the whole lattice classified, then every
-    voxel by the carver's reference rule (:func:`torchcap.carve.hull_from_vertices`)."""
-    from torchcap.carve import hull_from_vertices
-    from torchcap.distances import segment_sdf
+    voxel by the carver's reference rule (:func:`torchcap.carving.carve.hull_from_vertices`)."""
+    from torchcap.carving.carve import hull_from_vertices
+    from torchcap.bodies.simple.distances import segment_sdf
 
     idx = torch.stack(torch.meshgrid(*(torch.arange(n + 1) for n in grid.shape), indexing="ij"), -1).reshape(-1, 3)
     sdf = segment_sdf(body, body(pose[None]), grid.vertices(idx)[None])[0]
@@ -100,7 +100,7 @@ def lattice_order(centres: torch.Tensor) -> torch.Tensor:
 @pytest.mark.parametrize("voxel_mm, frame", [(100, 0), (70, 11), (120, 30)])
 def test_body_hull_matches_dense_reference(voxel_mm, frame):
     from torchcap import SimpleDummy
-    from torchcap.grid import VoxelGrid
+    from torchcap.carving.grid import VoxelGrid
 
     script = load("exact_voxelization.py")
     body = SimpleDummy()

@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.distances import bounding_radii, inside_count
-from torchcap.mesh import solid_meshes
+from torchcap.bodies.simple.distances import bounding_radii, inside_count
+from torchcap.bodies.simple.meshes import solid_meshes
 from torchcap.testing import random_poses
-from torchcap.volume import solid_volumes, union_volume
+from torchcap.bodies.simple.volume import solid_volumes, union_volume
 
 
 def lattice_volume(body, pose, spacing):

@@ -9,14 +9,14 @@ with a second body beside the first: ``mesh_body`` (its ``mesh_motions``, ``mesh
 
 Conventions used throughout (each is defined once, in the module named):
 
-* World frame (:mod:`torchcap.body`): metres, z up, floor at z = 0. The active
+* World frame (:mod:`torchcap.bodies.simple.model`): metres, z up, floor at z = 0. The active
   area is 4 m x 4 m centred on the origin (x, y in [-2, 2] m).
 * Camera frame and pixels (:mod:`torchcap.cameras`): OpenCV axes (x right,
   y down, z forward), world-to-camera ``x_cam = R X + t``; pixel (i, j) has its
   centre at u = i, v = j.
 * Angles are radians. The 32 posture parameters are laid out in
-  :mod:`torchcap.body`.
-* Voxel lattices (:mod:`torchcap.grid`): vertex (i, j, k) sits at
+  :mod:`torchcap.bodies.simple.model`.
+* Voxel lattices (:mod:`torchcap.carving.grid`): vertex (i, j, k) sits at
   ``bounds_min + voxel_size * (i, j, k)``, index order x, y, z.
 
 Batch letters in shape docstrings:
@@ -31,10 +31,10 @@ Batch letters in shape docstrings:
 """
 
 from torchcap import metrics
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import Rig, RigBatch, project
 from torchcap.errors import TorchcapError
-from torchcap.mesh_body import MeshDummy
+from torchcap.bodies.mesh.model import MeshDummy
 
 __all__ = ["SimpleDummy", "MeshDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
 __version__ = "0.1.0"

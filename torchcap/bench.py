@@ -12,13 +12,13 @@ from pathlib import Path
 
 import torch
 
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import RigBatch
-from torchcap.carve import carve, carve_reference
-from torchcap.grid import VoxelGrid
-from torchcap.motions import motion
-from torchcap.rigs import preset
-from torchcap.silhouettes import render
+from torchcap.carving.carve import carve, carve_reference
+from torchcap.carving.grid import VoxelGrid
+from torchcap.bodies.simple.motions import motion
+from torchcap.cameras.presets import preset
+from torchcap.bodies.simple.silhouettes import render
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -97,9 +97,9 @@ def bench_carve(repeats: int = 5, voxels_mm=(50, 35, 20, 10), batch: int = 16, r
 
 def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improved")) -> str:
     """Fit time per (rig, frame), walk, 35 mm, a batch of 6 five-camera rigs tracked over the 42 frames."""
-    from torchcap.fit import FitConfig, capture, make_targets
+    from torchcap.fitting import FitConfig, capture, make_targets
     from torchcap.metrics import posture_error
-    from torchcap.rigs import preset_rigs
+    from torchcap.cameras.presets import preset_rigs
 
     body = SimpleDummy()
     poses = motion("walk", body)
@@ -134,9 +134,9 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
 def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objectives=("paper", "improved")) -> str:
     """The mesh dummy: render time per posture (5 cameras, 512 x 512), and fit time per (row, frame) tracking
     the first ``frames`` frames of its walk with the three Table 4 voxel sizes as one batch of rows."""
-    from torchcap.fit import FitConfig, capture, make_targets
-    from torchcap.mesh_body import MeshDummy, vertex_error
-    from torchcap.mesh_motions import motion as mesh_motion
+    from torchcap.fitting import FitConfig, capture, make_targets
+    from torchcap.bodies.mesh.model import MeshDummy, vertex_error
+    from torchcap.bodies.mesh.motions import motion as mesh_motion
 
     body = MeshDummy()
     poses = mesh_motion("walk", body)
@@ -174,9 +174,9 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
 def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
     """The mesh dummy's per-step distance kernels against the obvious versions they replace, float32, one call
     each on ``points`` points near its surface (the size of a three-row fit at 25 mm), in the same run."""
-    from torchcap.distances import to_local_padded, to_local_rows_reference
-    from torchcap.mesh_body import MeshDummy
-    from torchcap.mesh_distances import (closest_on_faces, face_sq_distance, field_sq_distance_all,
+    from torchcap.bodies.simple.distances import to_local_padded, to_local_rows_reference
+    from torchcap.bodies.mesh.model import MeshDummy
+    from torchcap.bodies.mesh.distances import (closest_on_faces, face_sq_distance, field_sq_distance_all,
                                          nearest_field_segment, point_triangle, posed_face_sq_distance)
 
     body = MeshDummy()
@@ -252,9 +252,9 @@ def _pair_rows(pairs, repeats: int) -> list[str]:
 def _simple_kernels(repeats: int, points: int) -> str:
     """The simple dummy's per-step kernels against the obvious versions, float32, on ``points`` points around
     the segments of six postures (a six-rig batch at 35 mm holds about 12000)."""
-    from torchcap.distances import (assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local,
+    from torchcap.bodies.simple.distances import (assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local,
                                     surface_distance, to_local_padded)
-    from torchcap.fit import deterministic
+    from torchcap.fitting import deterministic
     from torchcap.testing import random_poses
 
     body = SimpleDummy()
@@ -283,7 +283,7 @@ def _simple_kernels(repeats: int, points: int) -> str:
          lambda: nearest_surface_local(body, to_local_padded(homog, slots, sk))),
     ]
     lines = [f"The simple dummy: {rows * per_row} points around the segments of {rows} postures, float32, with "
-             "PyTorch's deterministic kernels, as fits run (`torchcap.fit.deterministic`). The obvious versions: "
+             "PyTorch's deterministic kernels, as fits run (`torchcap.fitting.deterministic`). The obvious versions: "
              "autograd through the points moved into their segments' frames and the distance "
              "(`assigned_sdf_rows_reference`); every segment's exact distance (`surface_distance`) then `argmin`.", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]

@@ -30,11 +30,11 @@ def _positive_size(text: str) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
-    from torchcap import rigs as rig_presets
+    from torchcap.cameras import presets as rig_presets
     from torchcap.bodies import make, motion, true_volume
-    from torchcap.calibration import write_calibration
+    from torchcap.cameras.calibration import write_calibration
     from torchcap.io import frame_name, parse_frames, write_mask, write_poses
-    from torchcap.silhouettes import render
+    from torchcap.bodies.simple.silhouettes import render
 
     body = make(args.body)
     poses = motion(args.motion, body)
@@ -92,7 +92,7 @@ def cmd_mesh(args: argparse.Namespace) -> int:
         mesh = trimesh.Trimesh(body.vertices(poses[args.frame:args.frame + 1])[0].numpy(), body.faces.numpy(),
                                process=False)
     else:
-        from torchcap.mesh import posture_mesh
+        from torchcap.bodies.simple.meshes import posture_mesh
 
         mesh = posture_mesh(body, poses[args.frame])
     mesh.export(args.out)
@@ -104,7 +104,7 @@ def cmd_mesh(args: argparse.Namespace) -> int:
 
 
 def _bounds(values) -> tuple[float, ...]:
-    from torchcap.rigs import STUDIO_BOUNDS
+    from torchcap.cameras.presets import STUDIO_BOUNDS
 
     return STUDIO_BOUNDS if values is None else tuple(values)
 
@@ -115,7 +115,7 @@ def _ply_path(out: str, frame: int, several: bool) -> Path:
 
 
 def _warn_blind_cameras(rig, bounds) -> None:
-    from torchcap.carve import cameras_seeing
+    from torchcap.carving.carve import cameras_seeing
 
     seen = cameras_seeing(rig, bounds)
     for name, ok in zip(rig.names, seen.tolist()):
@@ -126,7 +126,7 @@ def _warn_blind_cameras(rig, bounds) -> None:
 
 def cmd_carve(args: argparse.Namespace) -> int:
     from torchcap.cameras import RigBatch
-    from torchcap.carve import carve
+    from torchcap.carving.carve import carve
     from torchcap.io import read_masks
 
     grid, rig0, masks_dir, frames, rigs = _read_layout(args)
@@ -171,7 +171,7 @@ def _add_layout_arguments(p) -> None:
 
 def _read_layout(args: argparse.Namespace):
     """Grid, first rig, mask folder, frame numbers and per-frame rigs named by the layout options."""
-    from torchcap.grid import VoxelGrid
+    from torchcap.carving.grid import VoxelGrid
     from torchcap.io import first_rig, mask_frames, read_rigs, select_frames
 
     bounds = _bounds(args.bounds)
@@ -203,8 +203,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
     from torchcap.bodies import make, parameter_names
     from torchcap.cameras import RigBatch
-    from torchcap.carve import carve
-    from torchcap.fit import FitConfig, capture, make_targets
+    from torchcap.carving.carve import carve
+    from torchcap.fitting import FitConfig, capture, make_targets
     from torchcap.io import read_masks
 
     config = FitConfig(objective=args.objective)
@@ -244,7 +244,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
 
 def _add_capture(sub) -> None:
-    from torchcap.fit import OBJECTIVES
+    from torchcap.fitting import OBJECTIVES
 
     p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
     _add_layout_arguments(p)
@@ -375,7 +375,7 @@ objective = ["paper", "improved"]
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Walk, P1+top, 50 mm, both objectives: a sweep and its report, compared with the paper's Table 1."""
-    from torchcap.paper import TABLE1
+    from torchcap.report.paper import TABLE1
     from torchcap.report import write_report
     from torchcap.sweep import load_config, run, summary_table
 
@@ -420,7 +420,7 @@ def _add_body_argument(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from torchcap.motions import MOTIONS
+    from torchcap.bodies.simple.motions import MOTIONS
 
     parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
                                      "render a dummy in a virtual studio, carve visual hulls, fit, report.")

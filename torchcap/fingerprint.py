@@ -21,7 +21,7 @@ import hashlib
 from pathlib import Path
 
 #: Modules that do not change a sweep's numbers, left out of :func:`code_fingerprint`.
-PRESENTATION_MODULES = ("bench.py", "report.py")
+PRESENTATION_MODULES = ("bench.py", "report")
 
 
 @functools.lru_cache(maxsize=1)
@@ -34,7 +34,7 @@ def package_fingerprint(root: Path) -> str:
     """The fingerprint of the package files under ``root``: their relative paths and :func:`code_text`."""
     digest = hashlib.sha1()
     files = sorted(p for p in Path(root).rglob("*") if p.is_file() and "__pycache__" not in p.parts
-                   and p.name not in PRESENTATION_MODULES)
+                   and p.relative_to(root).parts[0] not in PRESENTATION_MODULES)
     for path in files:
         digest.update(path.relative_to(root).as_posix().encode() + b"\0" + code_text(path) + b"\0")
     return digest.hexdigest()[:16]

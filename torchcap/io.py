@@ -165,7 +165,7 @@ def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], to
 
 def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:
     """The rig at each frame: one calibration file for all, or a folder of ``<frame>.toml`` files (moving rigs)."""
-    from torchcap.calibration import read_calibration
+    from torchcap.cameras.calibration import read_calibration
 
     calib = Path(calib)
     if not calib.is_dir():
@@ -184,7 +184,7 @@ def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:
 
 def first_rig(calib: str | Path) -> Rig:
     """The rig of a calibration file, or of the first file in a per-frame calibration folder."""
-    from torchcap.calibration import read_calibration
+    from torchcap.cameras.calibration import read_calibration
 
     calib = Path(calib)
     if calib.is_dir():

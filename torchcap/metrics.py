@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import torch
 
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 
 
 def _primitive(s: torch.Tensor, k: torch.Tensor) -> torch.Tensor:

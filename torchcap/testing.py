@@ -6,7 +6,7 @@ import math
 
 import torch
 
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import DTYPE, Rig, look_at_rotation
 
 

@@ -1,6 +1,6 @@
 """The realistic dummy of the paper's section 4.4: 15 segments on spherical joints, one closed triangle mesh.
 
-World frame as in :mod:`torchcap.body` (metres, z up; the rest pose faces +x, its left is +y).
+World frame as in :mod:`torchcap.bodies.simple.model` (metres, z up; the rest pose faces +x, its left is +y).
 The tree is rooted in the pelvis; trunk and thighs hang from the pelvis, head and upper arms
 from the trunk. Degrees of freedom, in parameter order (32 with the root's position)::
 
@@ -50,7 +50,7 @@ from torchcap.rotations import axis_rotation
 N_PARAMS = 32
 DTYPE = torch.float64
 HEIGHT = 1.80
-#: Spacing and reach (m) of the per-segment distance lattices (:mod:`torchcap.mesh_distances`).
+#: Spacing and reach (m) of the per-segment distance lattices (:mod:`torchcap.bodies.mesh.distances`).
 FIELD_SPACING, FIELD_MARGIN = 0.015, 0.12
 #: The rest surface shipped with the package (:func:`write_surface` made it; :func:`load_surface` reads it).
 SURFACE_FILE = Path(__file__).parent / "data" / "mesh_dummy_surface.npz"
@@ -156,7 +156,7 @@ class MeshSkeleton:
 
     @property
     def starts(self) -> torch.Tensor:
-        """``(B, 15, 3)`` axis starts (the joints), as :class:`torchcap.body.Skeleton` names them."""
+        """``(B, 15, 3)`` axis starts (the joints), as :class:`torchcap.bodies.simple.model.Skeleton` names them."""
         return self.joints
 
     @property
@@ -338,7 +338,7 @@ class MeshDummy:
     # --- surface ---------------------------------------------------------------------------
     @cached_property
     def geometry(self) -> dict:
-        """The rest surface, its skinning and its patch lattices (:mod:`torchcap.mesh_distances`), as tensors.
+        """The rest surface, its skinning and its patch lattices (:mod:`torchcap.bodies.mesh.distances`), as tensors.
 
         The surface is the shipped one (:func:`load_surface`); the lattices are built from it once per machine
         and kept in the cache folder (:mod:`torchcap.cache`), keyed by the surface file and by the source of this
@@ -346,14 +346,16 @@ class MeshDummy:
         """
         import inspect
 
-        from torchcap import cache, mesh_distances
+        from torchcap import cache
+
+        from torchcap.bodies.mesh import distances as mesh_distances
 
         key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)), inspect.getsource(mesh_distances),
                        hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING)])
         return cache.tensors("mesh-dummy", key, self._build_geometry)
 
     def _build_geometry(self) -> dict:
-        from torchcap.mesh_distances import build_fields
+        from torchcap.bodies.mesh.distances import build_fields
 
         surface = load_surface()
         vertices, faces, segments = surface["vertices"], surface["faces"], surface["vertex_segments"]
@@ -408,22 +410,22 @@ class MeshDummy:
 
     @cached_property
     def fields(self):
-        """The per-segment patch lattices (:class:`torchcap.mesh_distances.PatchFields`)."""
-        from torchcap.mesh_distances import PatchFields
+        """The per-segment patch lattices (:class:`torchcap.bodies.mesh.distances.PatchFields`)."""
+        from torchcap.bodies.mesh.distances import PatchFields
 
         return PatchFields.from_tensors({k[len("fields."):]: v for k, v in self.geometry.items() if k.startswith("fields.")})
 
     @cached_property
     def patch_triangles(self) -> torch.Tensor:
-        """``(F, 3, 3)`` every face in the rest frame of its patch's segment (:mod:`torchcap.mesh_distances`)."""
-        from torchcap.mesh_distances import patch_triangles
+        """``(F, 3, 3)`` every face in the rest frame of its patch's segment (:mod:`torchcap.bodies.mesh.distances`)."""
+        from torchcap.bodies.mesh.distances import patch_triangles
 
         return patch_triangles(self.rest_vertices, self.faces, self.fields.face_segments, self.rest_joints)
 
     @cached_property
     def patch_table(self) -> torch.Tensor:
-        """``(15, F)`` :func:`torchcap.mesh_distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
-        from torchcap.mesh_distances import face_table
+        """``(15, F)`` :func:`torchcap.bodies.mesh.distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
+        from torchcap.bodies.mesh.distances import face_table
 
         return face_table(self.patch_triangles)
 
@@ -476,7 +478,7 @@ def load_surface(path: str | Path = SURFACE_FILE) -> dict:
         from torchcap.errors import TorchcapError
 
         raise TorchcapError(f"the mesh dummy's surface file {path} is missing (it ships with torchcap: reinstall it, "
-                            "or remake the file with torchcap.mesh_body.write_surface)")
+                            "or remake the file with torchcap.bodies.mesh.model.write_surface)")
     with np.load(path, allow_pickle=False) as data:
         out = {"vertices": torch.from_numpy(data["vertices"].astype(np.float64)),
                "faces": torch.from_numpy(data["faces"].astype(np.int64)),
@@ -490,7 +492,7 @@ def write_surface(path: str | Path = SURFACE_FILE) -> dict:
     """Compute the rest surface with the installed manifold3d and trimesh (:meth:`MeshDummy.build_surface`) and
     its patch samples (:func:`_sample_patches`, the counts in ``SHIPPED_SAMPLES``), and write them to ``path`` with
     those versions; returns what was written. Changing the shipped file changes the dummy, and so every mesh
-    result: ``python -c "from torchcap.mesh_body import write_surface; write_surface()"`` with
+    result: ``python -c "from torchcap.bodies.mesh.model import write_surface; write_surface()"`` with
     ``manifold3d==3.5.5`` and ``trimesh==5.2.5`` remakes the shipped arrays bit for bit."""
     import importlib.metadata
 
@@ -548,8 +550,8 @@ def _sample_patches(surface: dict, rest_joints: torch.Tensor, per_segment: int) 
     :meth:`MeshDummy.build_surface` returns them), computed with trimesh's even sampler (seeded per segment)."""
     import trimesh
 
-    from torchcap.mesh import even_surface_samples
-    from torchcap.mesh_distances import face_segments
+    from torchcap.bodies.simple.meshes import even_surface_samples
+    from torchcap.bodies.mesh.distances import face_segments
 
     vertices, all_faces = surface["vertices"], surface["faces"]
     fseg = face_segments(all_faces, surface["vertex_segments"])

@@ -1,7 +1,7 @@
 """Built-in motion sequences of the simple dummy: ``(T, 32)`` postures within the joint limits.
 
 Each generator is a pure function of its documented parameters. Joint angles
-follow the sign conventions of :mod:`torchcap.body` (thigh angle 1 < 0 swings
+follow the sign conventions of :mod:`torchcap.bodies.simple.model` (thigh angle 1 < 0 swings
 the leg forward, shank angle 1 > 0 flexes the knee, upper-arm angle 1 > 0
 swings the arm backward, forearm angle 1 < 0 flexes the elbow). After the
 angles are set, the root height is solved so that the lowest point of the
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from torchcap.body import SimpleDummy, param_index
+from torchcap.bodies.simple.model import SimpleDummy, param_index
 
 FLOOR_CLEARANCE = 0.002
 

@@ -1,6 +1,6 @@
 """Motion sequences of the mesh dummy (section 4.4 of the paper): ``(T, 32)`` postures in its layout.
 
-The same spirit as :mod:`torchcap.motions`: each generator is a pure function of its
+The same spirit as :mod:`torchcap.bodies.simple.motions`: each generator is a pure function of its
 documented parameters; after the angles are set the root height is solved so that the
 lowest foot vertex is ``FLOOR_CLEARANCE`` above the floor (for the run, plus a flight lift),
 and the gymnastics keeps the feet planted where they started. Names: ``walk`` (a full gait
@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import torch
 
-from torchcap.mesh_body import MeshDummy
+from torchcap.bodies.mesh.model import MeshDummy
 
 FLOOR_CLEARANCE = 0.002
 DTYPE = torch.float64
 
-# parameter indices of the mesh dummy's layout (torchcap.mesh_body)
+# parameter indices of the mesh dummy's layout (torchcap.bodies.mesh.model)
 HEADING, PELVIS_TILT, TRUNK_FLEX, HEAD_FLEX = 3, 4, 6, 9
 ARM = {"right": (12, 13), "left": (15, 16)}  # swing (y, negative forward), abduction (x)
 ELBOW = {"right": 18, "left": 20}  # negative flexes

@@ -1,5 +1,5 @@
-"""The two dummies by name: ``"simple"`` (:mod:`torchcap.body`, the paper's first model, 14 segments)
-and ``"mesh"`` (:mod:`torchcap.mesh_body`, section 4.4's, 15 segments and a triangle surface).
+"""The two dummies by name: ``"simple"`` (:mod:`torchcap.bodies.simple.model`, the paper's first model, 14 segments)
+and ``"mesh"`` (:mod:`torchcap.bodies.mesh.model`, section 4.4's, 15 segments and a triangle surface).
 
 Commands and sweeps name a body; everything that differs between the two (motions, segment and
 parameter names, true volume, the error measures reported) is looked up here.
@@ -19,28 +19,28 @@ BODIES = ("simple", "mesh")
 def make(name: str):
     """A new dummy by name."""
     if name == "simple":
-        from torchcap.body import SimpleDummy
+        from torchcap.bodies.simple.model import SimpleDummy
 
         return SimpleDummy()
     if name == "mesh":
-        from torchcap.mesh_body import MeshDummy
+        from torchcap.bodies.mesh.model import MeshDummy
 
         return MeshDummy()
     raise TorchcapError(f"unknown body {name!r}; choose from {', '.join(BODIES)}")
 
 
 def name_of(body) -> str:
-    from torchcap.mesh_body import MeshDummy
+    from torchcap.bodies.mesh.model import MeshDummy
 
     return "mesh" if isinstance(body, MeshDummy) else "simple"
 
 
 def _motions_module(body_name: str):
     if body_name == "mesh":
-        from torchcap import mesh_motions
+        from torchcap.bodies.mesh import motions as mesh_motions
 
         return mesh_motions
-    from torchcap import motions
+    from torchcap.bodies.simple import motions
 
     return motions
 
@@ -79,17 +79,17 @@ def motion_length(body_name: str, name: str) -> int:
 
 def segment_names(body_name: str) -> tuple[str, ...]:
     if body_name == "mesh":
-        from torchcap.mesh_body import SEGMENT_NAMES
+        from torchcap.bodies.mesh.model import SEGMENT_NAMES
     else:
-        from torchcap.body import SEGMENT_NAMES
+        from torchcap.bodies.simple.model import SEGMENT_NAMES
     return tuple(SEGMENT_NAMES)
 
 
 def parameter_names(body_name: str) -> list[str]:
     if body_name == "mesh":
-        from torchcap.mesh_body import parameter_names as names
+        from torchcap.bodies.mesh.model import parameter_names as names
     else:
-        from torchcap.body import parameter_names as names
+        from torchcap.bodies.simple.model import parameter_names as names
     return names()
 
 
@@ -97,6 +97,6 @@ def true_volume(body, poses: torch.Tensor) -> torch.Tensor:
     """``(T,)`` true volume (m^3) of postures: the simple dummy's union of solids, the mesh's enclosed volume."""
     if name_of(body) == "mesh":
         return body.volume(poses)
-    from torchcap.volume import union_volume
+    from torchcap.bodies.simple.volume import union_volume
 
     return union_volume(body, poses)

@@ -22,9 +22,9 @@ from collections import OrderedDict
 
 import torch
 
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import DTYPE, Rig, pixel_rays
-from torchcap.distances import bounding_radii
+from torchcap.bodies.simple.distances import bounding_radii
 
 TILE = 16
 CYLINDER, BOX = 0, 1
@@ -236,10 +236,10 @@ def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk:
         ``(T, C, H, W)`` booleans, ``H, W`` the largest image size of the rig (pixels
         beyond a smaller camera's own size are False).
 
-    The mesh dummy (:class:`torchcap.mesh_body.MeshDummy`) is rendered by :mod:`torchcap.mesh_render`.
+    The mesh dummy (:class:`torchcap.bodies.mesh.model.MeshDummy`) is rendered by :mod:`torchcap.bodies.mesh.render`.
     """
-    from torchcap import mesh_render
-    from torchcap.mesh_body import MeshDummy
+    from torchcap.bodies.mesh import render as mesh_render
+    from torchcap.bodies.mesh.model import MeshDummy
 
     mesh = isinstance(body, MeshDummy)
     chunk = chunk or (mesh_render.FRAMES_PER_PASS if mesh else 16)

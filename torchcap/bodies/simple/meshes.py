@@ -9,7 +9,7 @@ import numpy as np
 import torch
 import trimesh
 
-from torchcap.body import SimpleDummy
+from torchcap.bodies.simple.model import SimpleDummy
 
 
 def _rounded_rectangle(half_x: float, half_y: float, corner: float, per_corner: int) -> np.ndarray:

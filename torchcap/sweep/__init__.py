@@ -59,7 +59,7 @@ import torch
 from torchcap.bodies import BODIES, motion_length, motion_names, parameter_names, segment_names
 from torchcap.errors import TorchcapError
 from torchcap.fingerprint import code_fingerprint
-from torchcap.fit import OBJECTIVES, FitConfig
+from torchcap.fitting import OBJECTIVES, FitConfig
 
 
 #: Columns of results.csv, in order (``objective`` names the fitting objective).
@@ -104,7 +104,7 @@ class SweepConfig:
 
     @property
     def carve_bounds(self) -> tuple[float, ...]:
-        from torchcap.rigs import STUDIO_BOUNDS
+        from torchcap.cameras.presets import STUDIO_BOUNDS
 
         return STUDIO_BOUNDS if self.bounds is None else self.bounds
 
@@ -213,7 +213,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     for name in motions:
         if not _frame_ids(frames, motion_length(body, name)):
             _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(body, name)} frames)")
-    from torchcap.rigs import STUDIO_BOUNDS
+    from torchcap.cameras.presets import STUDIO_BOUNDS
 
     for spec in rigs:
         _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
@@ -281,9 +281,9 @@ def _rig_path(spec: str, base: Path) -> Path:
 
 def _check_rig(spec: str, base: Path, bounds: tuple[float, ...], where: str) -> None:
     """A preset name that parses, or a calibration file that reads; warns about cameras blind to the bounds."""
-    from torchcap.carve import cameras_seeing
+    from torchcap.carving.carve import cameras_seeing
     from torchcap.io import first_rig
-    from torchcap.rigs import preset_parts
+    from torchcap.cameras.presets import preset_parts
 
     if not _is_path(spec):
         try:
@@ -305,7 +305,7 @@ def _check_rig(spec: str, base: Path, bounds: tuple[float, ...], where: str) -> 
 
 
 def _check_grids(config: SweepConfig, where: str) -> None:
-    from torchcap.grid import VoxelGrid
+    from torchcap.carving.grid import VoxelGrid
 
     for v in config.voxel_mm:
         try:
@@ -410,7 +410,7 @@ def _frame_ids(frames: str | None, length: int) -> list[int]:
 
 
 def _rigs_for(config: SweepConfig, spec: str, poses: torch.Tensor, frame_ids: list[int]):
-    from torchcap import rigs as presets
+    from torchcap.cameras import presets
     from torchcap.io import read_rigs
 
     if _is_path(spec):
@@ -534,7 +534,7 @@ def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
     The rigs with most cameras are rendered first; a rig whose cameras all belong to one already
     rendered (P1 inside P1+top) takes its silhouettes from it (render time 0).
     """
-    from torchcap.silhouettes import render
+    from torchcap.bodies.simple.silhouettes import render
 
     sils, render_ms = {}, {}
     for spec in sorted(rig_names, key=lambda r: -len(rigs[r][0])):
@@ -554,8 +554,8 @@ def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
 def _carve_groups(config: SweepConfig, task: Task, rigs: dict, rig_names: list[str], masks: torch.Tensor):
     """The hulls of every (rig, voxel) group at every frame, and the carve ms per frame of each group."""
     from torchcap.cameras import RigBatch
-    from torchcap.carve import carve
-    from torchcap.grid import VoxelGrid
+    from torchcap.carving.carve import carve
+    from torchcap.carving.grid import VoxelGrid
 
     n_frames = masks.shape[0]
     hulls, carve_ms = {}, {}
@@ -580,7 +580,7 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     """
     from torchcap.bodies import initial_heading
     from torchcap.cameras import RigBatch
-    from torchcap.fit import capture, make_targets
+    from torchcap.fitting import capture, make_targets
 
     tasks, objective = unit.tasks, unit.objective
     lengths = [p.masks.shape[0] for p in prepared]
@@ -652,7 +652,7 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
     The mesh dummy's rows also carry ``vertex_error_mm``, its error measure in the paper (section 4.4).
     """
     from torchcap.bodies import name_of
-    from torchcap.mesh_body import vertex_error
+    from torchcap.bodies.mesh.model import vertex_error
     from torchcap.metrics import part_errors, posture_error
 
     body_name = name_of(body)
@@ -1008,7 +1008,7 @@ def error_column(table: pd.DataFrame) -> str:
 def summary_table(table: pd.DataFrame) -> pd.DataFrame:
     """Per (motion, rig, voxel, objective): the paper's statistics of its error measure (:func:`error_column`),
     the published mean where the paper has one, volume ratio and times."""
-    from torchcap.paper import published
+    from torchcap.report.paper import published
 
     rows = []
     keys = ["motion", "rig", "voxel_mm", "objective"]

@@ -1,6 +1,6 @@
 """Exact distances from points to the dummy's solids, batched.
 
-Every segment's solid lives in its solid frame (:class:`torchcap.body.Skeleton`):
+Every segment's solid lives in its solid frame (:class:`torchcap.bodies.simple.model.Skeleton`):
 local z along the axis from 0 (start) to the segment length, local x forward and
 local y left for the trunk. Signed distances are negative inside.
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from torchcap.body import SimpleDummy, Skeleton
+from torchcap.bodies.simple.model import SimpleDummy, Skeleton
 
 
 def safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:

@@ -6,7 +6,7 @@ The rule (the paper's, section 3.3 and 4.1)
   its projection falls on a set pixel: the nearest pixel
   (:func:`torchcap.cameras.nearest_pixel`); a projection outside the image is
   outside the silhouette. Otherwise it is *external*.
-* On the lattice of :mod:`torchcap.grid`, a voxel is *inner* iff its 8
+* On the lattice of :mod:`torchcap.carving.grid`, a voxel is *inner* iff its 8
   vertices are internal, *boundary* iff they are neither all internal nor all
   external, *outer* otherwise.
 * Reconstructed volume = s^3 (#inner + sum over boundary voxels of #internal vertices / 8).
@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from torchcap.cameras import DTYPE, Rig, RigBatch, distort
-from torchcap.grid import VoxelGrid
+from torchcap.carving.grid import VoxelGrid
 
 CORNERS = torch.tensor([[dx, dy, dz] for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)], dtype=torch.long)  # (8, 3)
 _POPCOUNT = torch.tensor([bin(i).count("1") for i in range(256)], dtype=torch.long)

@@ -17,7 +17,7 @@ import torch
 
 from torchcap.cameras import DTYPE
 from torchcap.errors import TorchcapError
-from torchcap.rigs import STUDIO_BOUNDS
+from torchcap.cameras.presets import STUDIO_BOUNDS
 
 #: Bytes the carver may hold per boundary-layer voxel (indices, codes, intermediates).
 BYTES_PER_BOUNDARY_VOXEL = 256

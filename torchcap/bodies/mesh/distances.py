@@ -2,7 +2,7 @@
 
 Every triangle belongs to the patch of one segment: the child-most segment among its three
 vertices' segments (a seam triangle, between a limb's ring and its parent's, belongs to the limb).
-A patch moves rigidly with its segment (:meth:`torchcap.mesh_body.MeshDummy.posed_patches`); away
+A patch moves rigidly with its segment (:meth:`torchcap.bodies.mesh.model.MeshDummy.posed_patches`); away
 from the seams (78 % of the triangles) that is the skinned surface itself. In its segment's rest
 frame a patch is fixed, so each segment gets, once, a lattice (spacing ``h``, reaching ``margin``
 beyond the patch) holding at every node

@@ -51,14 +51,14 @@ import numpy as np
 import torch
 
 from torchcap.bodies import name_of
-from torchcap.body import N_SEGMENTS, SimpleDummy, Skeleton
+from torchcap.bodies.simple.model import N_SEGMENTS, SimpleDummy, Skeleton
 from torchcap.cameras import RigBatch, project, safe_depth
-from torchcap.distances import (assigned_sdf_local, assigned_sdf_rows, nearest_surface_local, safe_norm, to_local,
+from torchcap.bodies.simple.distances import (assigned_sdf_local, assigned_sdf_rows, nearest_surface_local, safe_norm, to_local,
                                  to_local_padded)
 from torchcap.errors import TorchcapError
-from torchcap.mesh import even_surface_samples, solid_meshes
-from torchcap.mesh_body import MeshDummy, MeshSkeleton
-from torchcap.mesh_distances import nearest_field_segment, nearest_patch_face, posed_face_sq_distance
+from torchcap.bodies.simple.meshes import even_surface_samples, solid_meshes
+from torchcap.bodies.mesh.model import MeshDummy, MeshSkeleton
+from torchcap.bodies.mesh.distances import nearest_field_segment, nearest_patch_face, posed_face_sq_distance
 
 OBJECTIVES = ("paper", "axis", "improved")
 
@@ -295,7 +295,7 @@ def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch 
 
     ``masks`` ``(V, C, H, W)``, ``rigs`` and ``view`` (one entry per hull) are needed by the
     improved objective only. With ``connected`` (the default) each hull is first cut to its
-    component of largest volume (:meth:`torchcap.carve.Hull.connected`): the paper's tracker grows
+    component of largest volume (:meth:`torchcap.carving.carve.Hull.connected`): the paper's tracker grows
     the boundary from a seed on the previous frame's boundary (section 3.3), so it never sees the
     phantom volumes that are not joined to the body; ``False`` fits every component.
     """

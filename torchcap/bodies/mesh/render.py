@@ -34,7 +34,7 @@ TILE = 16
 #: never skipped, whatever the rounding.
 BACK_FACING_MARGIN = 1e-9
 
-#: Frames rendered per pass by :func:`torchcap.silhouettes.render`: the bounding-box pass gains nothing from more
+#: Frames rendered per pass by :func:`torchcap.bodies.simple.silhouettes.render`: the bounding-box pass gains nothing from more
 #: (its tables outgrow the caches): 16 frames of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2,
 #: 4, 8 and 16 frames per pass.
 FRAMES_PER_PASS = 2
@@ -42,7 +42,7 @@ FRAMES_PER_PASS = 2
 
 def normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
     """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre (a camera's rays; computed once per
-    rig by :func:`torchcap.silhouettes.render` and passed to every pass)."""
+    rig by :func:`torchcap.bodies.simple.silhouettes.render` and passed to every pass)."""
     _, d_world = pixel_rays(rig, camera)
     d_cam = d_world @ rig.R[camera].T
     return d_cam[..., :2] / d_cam[..., 2:]

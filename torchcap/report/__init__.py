@@ -20,7 +20,7 @@ import torch
 
 from torchcap.bodies import motion_length, parameter_names, segment_names
 from torchcap.errors import TorchcapError
-from torchcap.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
+from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
 from torchcap.sweep import error_column
 
 STAT_LABELS = {"mean": "Mean", "std": "Standard deviation", "variance": "Variance", "min": "Minimum", "max": "Maximum"}
@@ -260,7 +260,7 @@ def _parts_section(out, plt, motion, objective, group, body_name):
 
 
 def _skeleton(body, poses: np.ndarray):
-    from torchcap.fit import axis_radii
+    from torchcap.fitting import axis_radii
 
     sk = body(torch.tensor(poses, dtype=torch.float64))
     return sk.starts.numpy(), sk.ends.numpy(), axis_radii(body).numpy()
