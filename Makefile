@@ -4,14 +4,14 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench reports clean
+.PHONY: demo test test-slow lint bench reports clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[test]"
+	$(BIN)/python -m pip install --quiet -e ".[test,lint]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -20,6 +20,11 @@ demo: $(STAMP)
 # two workers, one torch thread each (tests/conftest.py); a file's tests stay on one worker (module fixtures run once)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+
+# ruff (style, imports, likely bugs) on the package, tests and diagnostics; mypy on the package
+lint: $(STAMP)
+	$(BIN)/ruff check torchcap tests diagnostics
+	$(BIN)/mypy
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

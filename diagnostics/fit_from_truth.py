@@ -1,37 +1,73 @@
 """Diagnostic: where does each objective's minimum lie? Fit every 6th walk frame *starting from the true posture*.
 
-    python sweeps/fit_from_truth.py
+    python diagnostics/fit_from_truth.py [--frames 0:42 --every 6 --voxels-mm 50 20 --objectives paper improved ...]
 
 This deliberately starts from the truth, so it measures the bias of an objective on our hulls (how far its
-minimum lies from the true posture), not capture accuracy; nothing in torchcap's capture path does this.
+minimum lies from the true posture), not capture accuracy; nothing in torchcap's capture path does this. It prints
+a markdown table, one row per voxel size and objective: the posture error of each fitted frame and their mean.
 """
 
-from torchcap import SimpleDummy
-from torchcap.cameras import RigBatch
-from torchcap.carving.carve import carve
-from torchcap.fitting import FitConfig, fit, make_targets
-from torchcap.carving.grid import VoxelGrid
-from torchcap.metrics import posture_error
-from torchcap.bodies.simple.motions import motion
-from torchcap.cameras.presets import preset
+import argparse
+
+from torchcap import RigBatch, SimpleDummy
+from torchcap.bodies.simple.motions import MOTIONS, motion
 from torchcap.bodies.simple.silhouettes import render
+from torchcap.cameras.presets import preset
+from torchcap.carving.carve import carve
+from torchcap.carving.grid import VoxelGrid
+from torchcap.fitting import FitConfig, fit, make_targets
+from torchcap.io import select_frames
+from torchcap.metrics import posture_error
 
 
-def main() -> None:
+def frame_list(frames: list[int]) -> str:
+    """``0, 6, ..., 36`` for a long list of frame numbers, all of them for a short one."""
+    return ", ".join(map(str, frames)) if len(frames) <= 3 else f"{frames[0]}, {frames[1]}, ..., {frames[-1]}"
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--motion", default="walk", choices=list(MOTIONS), help="built-in motion (default: walk)")
+    p.add_argument("--frames", help="frame range a:b[:step] of the motion (b excluded; default: all)")
+    p.add_argument("--every", type=positive_int, default=6, help="fit every n-th of those frames (default: 6)")
+    p.add_argument("--rig", default="P1+top", help="preset rig (default: P1+top)")
+    p.add_argument("--voxels-mm", type=float, nargs="+", default=[50, 20], help="voxel sizes (default: 50 20)")
+    p.add_argument("--objectives", nargs="+", default=["paper", "improved"],
+                   help="objectives fitted (default: paper improved)")
+    p.add_argument("--max-iterations", type=int, default=400, help="the fit's iteration cap (default: 400)")
+    p.add_argument("--rel-tol", type=float, default=1e-5, help="the fit's stopping tolerance (default: 1e-5)")
+    p.add_argument("--patience", type=int, default=30, help="the fit's stopping patience (default: 30)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
     body = SimpleDummy()
-    poses = motion("walk", body)[::6]
-    rig = preset("P1+top")
+    walk = motion(args.motion, body)
+    frames = select_frames(list(range(len(walk))), args.frames)[::args.every]
+    poses = walk[frames]
+    configs = [FitConfig(objective=objective, max_iterations=args.max_iterations, rel_tol=args.rel_tol,
+                         patience=args.patience) for objective in args.objectives]
+    rig = preset(args.rig)
     sil = render(body, poses, rig)
     batch = RigBatch.stack([rig] * len(poses))
-    print("| voxel (mm) | objective | posture error after fitting from the truth (mm), frames 0, 6, ..., 36 | mean |")
+    print(f"| voxel (mm) | objective | posture error after fitting from the truth (mm), frames {frame_list(frames)} "
+          "| mean |")
     print("| --- | --- | --- | --- |")
-    for mm in (50, 20):
+    for mm in args.voxels_mm:
         hulls = carve(sil, batch, [VoxelGrid.from_bounds(voxel_size=mm / 1000)])
         targets = make_targets(hulls, sil, batch, list(range(len(poses))))
-        for objective in ("paper", "improved"):
-            config = FitConfig(objective=objective, max_iterations=400, rel_tol=1e-5, patience=30)
+        for config in configs:
             err = posture_error(body, poses, fit(body, poses, targets, config).poses)
-            print(f"| {mm} | {objective} | {', '.join(f'{e:.1f}' for e in err.tolist())} | {err.mean():.1f} |")
+            print(f"| {mm:g} | {config.objective} | {', '.join(f'{e:.1f}' for e in err.tolist())} | {err.mean():.1f} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

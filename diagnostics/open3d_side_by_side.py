@@ -1,28 +1,32 @@
 """Side-by-side timing of Open3D's VoxelGrid.carve_silhouette on a torchcap render layout.
 
-Not part of torchcap or its tests; run it in any environment with ``open3d-cpu``:
+Not part of torchcap or its tests, and it does not import torchcap; run it in any environment with
+``open3d-cpu``, numpy and Pillow:
 
     torchcap render --motion walk --rig P1+top --out /tmp/walk --frames 0:1
-    python sweeps/open3d_side_by_side.py /tmp/walk
+    python diagnostics/open3d_side_by_side.py /tmp/walk [--frame 0 --voxels-mm 50 35 20 --repeats 3]
 
-Open3D keeps a voxel when its projected centre falls on the silhouette, a
-different rule from the paper's vertex classification, so only the time is
-comparable. Masks are passed as float images (uint8 masks are misread by
+It prints a markdown table, one row per voxel size: the median wall time of carving the studio's dense grid with
+every camera's silhouette of one frame (reading each mask included), and how many voxels Open3D kept. Open3D keeps
+a voxel when its projected centre falls on the silhouette, a different rule from the paper's vertex
+classification, so only the time is comparable. Masks are passed as float images (uint8 masks are misread by
 Open3D and carve everything away).
 """
 
+import argparse
 import statistics
-import sys
 import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
-import open3d as o3d
 from PIL import Image
+
+STUDIO_BOUNDS = (-2.0, -2.0, 0.0, 2.0, 2.0, 2.2)  # torchcap.cameras.presets.STUDIO_BOUNDS, not imported (see above)
 
 
 def rodrigues(r):
+    """The rotation matrix ``(3, 3)`` of a rotation vector ``(3,)``."""
     theta = np.linalg.norm(r)
     if theta < 1e-12:
         return np.eye(3)
@@ -31,31 +35,58 @@ def rodrigues(r):
     return np.eye(3) + np.sin(theta) * kx + (1 - np.cos(theta)) * kx @ kx
 
 
-def main(layout: Path, frame: int = 0) -> None:
+def cameras(layout: Path) -> list[dict]:
+    """The layout's cameras (``calibration.toml``, anipose style) in name order: ``name``, image ``size`` (w, h),
+    intrinsic matrix ``K`` ``(3, 3)`` and world-to-camera ``extrinsic`` ``(4, 4)``."""
     cal = tomllib.loads((layout / "calibration.toml").read_text())
-    cams = [cal[k] for k in sorted(k for k in cal if k.startswith("cam_"))]
-    for size in (0.05, 0.035, 0.02):
-        times = []
-        for _ in range(3):
-            grid = o3d.geometry.VoxelGrid.create_dense(origin=[-2, -2, 0], color=[1, 1, 1], voxel_size=size,
-                                                       width=4, height=4, depth=2.2)
-            start = time.perf_counter()
-            for cam in cams:
-                w, h = (int(v) for v in cam["size"])
-                K = np.array(cam["matrix"])
-                params = o3d.camera.PinholeCameraParameters()
-                params.intrinsic = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-                ext = np.eye(4)
-                ext[:3, :3] = rodrigues(np.array(cam["rotation"]))
-                ext[:3, 3] = cam["translation"]
-                params.extrinsic = ext
-                mask = np.asarray(Image.open(layout / "masks" / cam["name"] / f"{frame:06d}.png")) > 127
-                grid.carve_silhouette(o3d.geometry.Image(mask.astype(np.float32)), params, keep_voxels_outside_image=False)
-            times.append(time.perf_counter() - start)
-        print(f"| {size * 1000:.0f} | {statistics.median(times) * 1000:.0f} | {len(grid.get_voxels())} |")
+    out = []
+    for key in sorted(k for k in cal if k.startswith("cam_")):
+        cam = cal[key]
+        extrinsic = np.eye(4)
+        extrinsic[:3, :3] = rodrigues(np.array(cam["rotation"]))
+        extrinsic[:3, 3] = cam["translation"]
+        out.append({"name": cam["name"], "size": tuple(int(v) for v in cam["size"]), "K": np.array(cam["matrix"]),
+                    "extrinsic": extrinsic})
+    return out
+
+
+def carve_once(layout: Path, cams: list[dict], frame: int, voxel_size: float, bounds=STUDIO_BOUNDS):
+    """Carve a dense grid over ``bounds`` with every camera's mask of ``frame``: (seconds, voxels kept)."""
+    import open3d as o3d  # imported here, so that --help and the camera reading work without it
+
+    low, high = np.array(bounds[:3]), np.array(bounds[3:])
+    width, height, depth = (high - low).tolist()
+    grid = o3d.geometry.VoxelGrid.create_dense(origin=low.tolist(), color=[1, 1, 1], voxel_size=voxel_size,
+                                               width=width, height=height, depth=depth)
+    start = time.perf_counter()
+    for cam in cams:
+        (w, h), K = cam["size"], cam["K"]
+        params = o3d.camera.PinholeCameraParameters()
+        params.intrinsic = o3d.camera.PinholeCameraIntrinsic(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        params.extrinsic = cam["extrinsic"]
+        mask = np.asarray(Image.open(layout / "masks" / cam["name"] / f"{frame:06d}.png")) > 127
+        grid.carve_silhouette(o3d.geometry.Image(mask.astype(np.float32)), params, keep_voxels_outside_image=False)
+    return time.perf_counter() - start, len(grid.get_voxels())
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("layout", type=Path, help="a `torchcap render` output folder (calibration.toml, masks/)")
+    p.add_argument("--frame", type=int, default=0, help="frame number carved (default: 0)")
+    p.add_argument("--voxels-mm", type=float, nargs="+", default=[50, 35, 20], help="voxel sizes (default: 50 35 20)")
+    p.add_argument("--repeats", type=int, default=3, help="carves per voxel size; the median is printed (default: 3)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
+    cams = cameras(args.layout)
+    print(f"| voxel (mm) | Open3D carve_silhouette, {len(cams)} cameras (ms, median of {args.repeats}) | voxels kept |")
+    print("| --- | --- | --- |")
+    for mm in args.voxels_mm:
+        runs = [carve_once(args.layout, cams, args.frame, mm / 1000) for _ in range(args.repeats)]
+        print(f"| {mm:g} | {statistics.median(t for t, _ in runs) * 1000:.0f} | {runs[-1][1]} |", flush=True)
 
 
 if __name__ == "__main__":
-    print("| voxel (mm) | Open3D carve_silhouette, 5 cameras (ms, median of 3) | voxels kept |")
-    print("| --- | --- | --- |")
-    main(Path(sys.argv[1]))
+    main()

@@ -15,8 +15,8 @@ def body():
 
 def test_names_and_layout(body):
     assert SEGMENT_NAMES == ("breast", "neck", "right shoulder", "left shoulder", "right upper arm", "left upper arm",
-                             "right forearm", "left forearm", "right pelvis", "left pelvis", "right thigh", "left thigh",
-                             "right shank", "left shank")
+                             "right forearm", "left forearm", "right pelvis", "left pelvis", "right thigh",
+                             "left thigh", "right shank", "left shank")
     assert len(parameter_names()) == N_PARAMS == 32
     assert parameter_names()[:3] == ["root_x", "root_y", "root_z"]
     indices = [param_index(n, a) for n in SEGMENT_NAMES[1:] for a in (0, 1)]
@@ -46,7 +46,8 @@ def test_standing_geometry(body):
     assert abs(float(shank[2]) - 0.002) < 1e-9
     # left is +y at heading 0, and children start where their parents end
     assert sk.ends[0, SEGMENT_NAMES.index("left shoulder"), 1] > 0
-    assert torch.allclose(sk.starts[0, SEGMENT_NAMES.index("left forearm")], sk.ends[0, SEGMENT_NAMES.index("left upper arm")])
+    assert torch.allclose(sk.starts[0, SEGMENT_NAMES.index("left forearm")],
+                          sk.ends[0, SEGMENT_NAMES.index("left upper arm")])
 
 
 def test_heading_turns_body(body):

@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from torchcap.cameras.calibration import read_calibration, write_calibration
-from torchcap.errors import TorchcapError
 from torchcap.cameras.presets import preset
+from torchcap.errors import TorchcapError
 from torchcap.testing import random_rig
 
 GOOD = """
@@ -67,11 +67,13 @@ def _broken(tmp_path, old, new):
 
 @pytest.mark.parametrize("old,new,message", [
     ('translation = [0.5, -0.25, 4.0]\n', "", "missing translation"),
-    ("matrix = [[1500.0, 0.0, 959.5], [0.0, 1500.0, 539.5], [0.0, 0.0, 1.0]]", "matrix = [[1500.0, 0.0], [0.0, 1500.0]]",
+    ("matrix = [[1500.0, 0.0, 959.5], [0.0, 1500.0, 539.5], [0.0, 0.0, 1.0]]",
+     "matrix = [[1500.0, 0.0], [0.0, 1500.0]]",
      "matrix must have shape"),
     ("rotation = [0.1, -0.2, 0.3]", "rotation = [0.1, nan, 0.3]", "non-finite"),
     ("rotation = [0.1, -0.2, 0.3]", "rotation = [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]]", "not a rotation"),
-    ("rotation = [0.1, -0.2, 0.3]", "rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]", "not a rotation"),
+    ("rotation = [0.1, -0.2, 0.3]", "rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]",
+     "not a rotation"),
     ("size = [1920.0, 1080.0]", "size = [1920.0]", "size must have shape"),
     ("size = [1920.0, 1080.0]", "size = [1920.0, -5.0]", "positive whole numbers"),
     ("distortions = [0.01, -0.002, 0.0, 0.0, 0.0]", "distortions = [0.01]", "distortions must be 4 or 5"),
@@ -95,6 +97,7 @@ def test_missing_file_and_no_cameras(tmp_path):
 
 def test_rotation_matrix_form_accepted(tmp_path):
     c, s = math.cos(0.3), math.sin(0.3)
-    path = _broken(tmp_path, "rotation = [0.1, -0.2, 0.3]", f"rotation = [[{c}, {-s}, 0.0], [{s}, {c}, 0.0], [0.0, 0.0, 1.0]]")
+    matrix = f"rotation = [[{c}, {-s}, 0.0], [{s}, {c}, 0.0], [0.0, 0.0, 1.0]]"
+    path = _broken(tmp_path, "rotation = [0.1, -0.2, 0.3]", matrix)
     rig = read_calibration(path)
     assert torch.allclose(rig.rotation_vectors()[0], torch.tensor([0.0, 0.0, 0.3], dtype=torch.float64), atol=1e-12)

@@ -1,12 +1,34 @@
+"""Projection conventions, the inverse of distortion and its failures, rig containers."""
+
 import itertools
 
 import pytest
 import torch
 
-from torchcap.cameras import (DTYPE, RigBatch, distort, make_rig, nearest_pixel, pixel_rays, project,
-                              undistort)
-from torchcap.rotations import is_rotation, matrix_to_rodrigues, rodrigues_to_matrix
+from torchcap.cameras import (
+    DTYPE,
+    Rig,
+    RigBatch,
+    UndistortError,
+    distort,
+    intrinsics,
+    make_rig,
+    nearest_pixel,
+    perspective,
+    pixel_rays,
+    pixels_to_normalised,
+    project,
+    project_coordinates,
+    to_camera,
+    undistort,
+)
+from torchcap.cameras.presets import preset
+from torchcap.errors import TorchcapError
+from torchcap.rotations import is_rotation
 from torchcap.testing import random_rig
+
+NORMAL_LENS = [-0.2, 0.05, 0.001, -0.002, 0.01]
+STRONG_LENS = [-0.6, 0.35, 0.0, 0.0, 0.0]  # the fixed-point inversion fails towards the corners of a wide view
 
 
 def test_look_at_conventions():
@@ -38,30 +60,83 @@ def test_rays_project_to_pixel_centres(seed, distortion):
         points = origin + 2.5 * dirs.reshape(-1, 3)
         uv, depth = project(points[None], rig[c].batch())
         v, u = torch.meshgrid(torch.arange(h, dtype=DTYPE), torch.arange(w, dtype=DTYPE), indexing="ij")
-        assert torch.allclose(uv[0, 0], torch.stack([u, v], -1).reshape(-1, 2), atol=1e-7)
+        assert torch.allclose(uv[0, 0], torch.stack([u, v], -1).reshape(-1, 2), atol=1e-9, rtol=0)
         assert torch.all(depth > 0)
 
 
 def test_undistort_inverts_distort():
     gen = torch.Generator().manual_seed(7)
     xy = (torch.rand(1, 500, 2, generator=gen, dtype=DTYPE) - 0.5) * 1.2
-    dist = torch.tensor([[-0.2, 0.05, 0.001, -0.002, 0.01]], dtype=DTYPE)
+    dist = torch.tensor([NORMAL_LENS], dtype=DTYPE)
     assert torch.allclose(undistort(distort(xy, dist), dist), xy, atol=1e-10)
 
 
+def _undistort_unchecked(xy_distorted, dist, iterations=40):
+    """The fixed-point iteration alone, as it stood before it was checked."""
+    k1, k2, p1, p2, k3 = (d[..., None] for d in dist.unbind(-1))
+    xd, yd = xy_distorted.unbind(-1)
+    x, y = xd.clone(), yd.clone()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xd - dx) / radial, (yd - dy) / radial
+    return torch.stack([x, y], -1)
+
+
+def test_checking_undistort_changes_no_value():
+    gen = torch.Generator().manual_seed(5)
+    xy = (torch.rand(3, 400, 2, generator=gen, dtype=DTYPE) - 0.5) * 1.2
+    dist = torch.tensor([NORMAL_LENS, [0.1, -0.02, 0.0, 0.003, 0.0], [0.0] * 5], dtype=DTYPE)
+    assert torch.equal(undistort(xy, dist), _undistort_unchecked(xy, dist))
+
+
+def _wide_camera(dist, name="wide"):
+    """640 x 480 at a 300 px focal length: image corners at a normalised radius of 1.33."""
+    K = intrinsics(300.0, (640, 480))[None]
+    return Rig([name], K, torch.eye(3, dtype=DTYPE)[None], torch.zeros(1, 3, dtype=DTYPE),
+               torch.tensor([dist], dtype=DTYPE), torch.tensor([[640, 480]]))
+
+
+def test_undistort_reports_non_convergence():
+    rig = _wide_camera(STRONG_LENS)
+    v, u = torch.meshgrid(torch.arange(480, dtype=DTYPE), torch.arange(640, dtype=DTYPE), indexing="ij")
+    xy = pixels_to_normalised(torch.stack([u, v], -1).reshape(1, -1, 2), rig.K)
+    with pytest.raises(UndistortError, match=r"k1=-0\.6, k2=0\.35, p1=0, p2=0, k3=0.*missed by") as err:
+        undistort(xy, rig.dist)
+    assert err.value.residual * 300 > 100  # hundreds of pixels
+    assert err.value.dist == STRONG_LENS
+    with pytest.raises(TorchcapError, match=r"camera 'wide': lens distortion \(k1=-0\.6.* px\)"):
+        pixel_rays(rig, 0)
+    # beyond the range of distort (r_d <= 0.703 at k1 = -0.3: no inverse), and NaN, are reported too
+    barrel = torch.tensor([-0.3, 0.0, 0.0, 0.0, 0.0], dtype=DTYPE)
+    for point in ([3.0, 2.0], [float("nan"), 0.0]):
+        with pytest.raises(UndistortError):
+            undistort(torch.tensor([point], dtype=DTYPE), barrel)
+
+
+def test_normal_lens_round_trips_float64():
+    """Project then undistort, and pixel rays then project, agree to 1e-9 in float64."""
+    rig = _wide_camera(NORMAL_LENS)
+    rig.K[0, :2, :2] = torch.tensor([[520.0, 0.3], [0.0, 515.0]], dtype=DTYPE)  # about 63 degrees across, a skew
+    gen = torch.Generator().manual_seed(3)
+    xyz = torch.rand(2000, 3, generator=gen, dtype=DTYPE)
+    z = 0.5 + 4 * xyz[:, 2:]  # points within the view, 0.5 to 4.5 m away
+    points = torch.cat([(xyz[:, :2] - 0.5) * torch.tensor([1.2, 0.9], dtype=DTYPE) * z, z], -1)[None]
+    uv, depth = project(points, rig.batch())
+    assert bool((depth > 0).all())
+    back = undistort(pixels_to_normalised(uv[0], rig.K), rig.dist)
+    assert torch.allclose(back, perspective(to_camera(points, rig.batch()))[0], atol=1e-9, rtol=0)
+    origin, dirs = pixel_rays(rig, 0)
+    uv, _ = project((origin + 3.0 * dirs.reshape(-1, 3))[None], rig.batch())
+    v, u = torch.meshgrid(torch.arange(480, dtype=DTYPE), torch.arange(640, dtype=DTYPE), indexing="ij")
+    assert torch.allclose(uv[0, 0], torch.stack([u, v], -1).reshape(-1, 2), atol=1e-9, rtol=0)
+
+
 def test_nearest_pixel_rounds_half_up():
-    uv = torch.tensor([[0.49, 0.5], [-0.5, -0.51], [2.5, 3.4999]], dtype=DTYPE)
-    assert nearest_pixel(uv).tolist() == [[0, 1], [0, -1], [3, 3]]
-
-
-def test_rodrigues_round_trip_float64():
-    gen = torch.Generator().manual_seed(8)
-    r = torch.randn(200, 3, generator=gen, dtype=DTYPE)
-    r = r / r.norm(dim=-1, keepdim=True) * torch.rand(200, 1, generator=gen, dtype=DTYPE) * 3.1
-    R = rodrigues_to_matrix(r)
-    assert is_rotation(R).all()
-    assert torch.allclose(matrix_to_rodrigues(R), r, atol=1e-9)
-    assert torch.allclose(rodrigues_to_matrix(torch.zeros(1, 3, dtype=DTYPE)), torch.eye(3, dtype=DTYPE))
+    uv = torch.tensor([[0.49, 0.5], [-0.5, -0.51], [2.5, 3.4999], [1e300, -float("inf")]], dtype=DTYPE)
+    assert nearest_pixel(uv).tolist() == [[0, 1], [0, -1], [3, 3], [10**9, -10**9]]
 
 
 def test_rig_batch_pads_camera_counts():
@@ -75,3 +150,22 @@ def test_rig_batch_pads_camera_counts():
     uv_a, _ = project(pts[:1], a.batch())
     assert torch.allclose(uv[0, :2], uv_a[0])
     assert len(a + b) == 6 and (a + b)[2:].names == b.names
+
+
+def test_has_distortion():
+    gen = torch.Generator().manual_seed(10)
+    plain, lens = random_rig(gen, 2), random_rig(gen, 3, distortion=True)
+    assert not plain.has_distortion and lens.has_distortion and lens[1].has_distortion
+    assert not plain.batch().has_distortion and not RigBatch.stack([plain, preset("P1")]).has_distortion
+    assert RigBatch.stack([plain, lens]).has_distortion
+    lens.dist[:] = 0
+    assert not (plain + lens).has_distortion
+
+
+def test_project_coordinates_are_project_apart():
+    gen = torch.Generator().manual_seed(12)
+    rigs = RigBatch.stack([random_rig(gen, 3, distortion=True), random_rig(gen, 2)])
+    points = torch.randn(2, 50, 3, generator=gen, dtype=DTYPE)
+    uv, depth = project(points, rigs)
+    u, v, depth_apart = project_coordinates(points, rigs)
+    assert torch.equal(uv, torch.stack([u, v], -1)) and torch.equal(depth, depth_apart)

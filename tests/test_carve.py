@@ -1,19 +1,70 @@
-"""The fast carver equals the dense reference voxel for voxel; the volume formula on hand-checked cases."""
+"""The fast carver equals the dense reference voxel for voxel; the volume formula on hand-checked cases.
+
+The reference of these tests is :func:`numpy_reference`: the carving rule written out again, camera by camera in
+numpy, with its own copy of the projection, so that neither carver is checked against code it shares.
+"""
 
 import itertools
 
+import numpy as np
 import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.cameras import DTYPE, RigBatch, make_rig
-from torchcap.carving.carve import Hull, attribute_inner, boundary_components, carve, carve_reference, distort_bounds
-from torchcap.carving.grid import VoxelGrid
-from torchcap.cameras.presets import preset
 from torchcap.bodies.simple.silhouettes import render
+from torchcap.cameras import DTYPE, RigBatch, distort, make_rig
+from torchcap.cameras.presets import preset
+from torchcap.carving.carve import (
+    Hull,
+    attribute_inner,
+    boundary_components,
+    carve,
+    carve_reference,
+    distort_bounds,
+    hull_from_vertices,
+)
+from torchcap.carving.grid import VoxelGrid
 from torchcap.testing import random_masks, random_rig
 
 KINDS = ["blobs", "noise", "full", "empty"]
+
+
+def numpy_internal(points: np.ndarray, masks: np.ndarray, rig) -> np.ndarray:
+    """Internal flags ``(N,)`` of world points ``(N, 3)``: one camera at a time, pinhole and OpenCV distortion
+    spelled out (the conventions of :mod:`torchcap.cameras.rig`)."""
+    internal = np.ones(len(points), dtype=bool)
+    for c in range(len(rig)):
+        R, t, K = rig.R[c].numpy(), rig.t[c].numpy(), rig.K[c].numpy()
+        k1, k2, p1, p2, k3 = rig.dist[c].tolist()
+        w, h = (int(s) for s in rig.sizes[c])
+        cam = points @ R.T + t
+        z = cam[:, 2]
+        front = z > 0
+        zs = np.where(front, z, 1.0)
+        x, y = cam[:, 0] / zs, cam[:, 1] / zs
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
+        v = K[1, 1] * yd + K[1, 2]
+        i = np.floor(np.clip(u, -1e9, 1e9) + 0.5).astype(np.int64)
+        j = np.floor(np.clip(v, -1e9, 1e9) + 0.5).astype(np.int64)
+        on_image = front & (i >= 0) & (i < w) & (j >= 0) & (j < h)
+        hit = np.zeros(len(points), dtype=bool)
+        hit[on_image] = masks[c][j[on_image], i[on_image]]
+        internal &= hit
+    return internal
+
+
+def numpy_reference(masks: torch.Tensor, rig, grid: VoxelGrid) -> Hull:
+    """The hull of every lattice vertex classified by :func:`numpy_internal`."""
+    nx, ny, nz = (n + 1 for n in grid.shape)
+    ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    idx = np.stack([ii, jj, kk], -1).reshape(-1, 3)
+    points = np.asarray(grid.origin) + grid.voxel_size * idx.astype(np.float64)
+    vertices = numpy_internal(points, masks.numpy(), rig).reshape(nx, ny, nz)
+    return hull_from_vertices(torch.from_numpy(vertices), grid)
 
 
 def assert_same(fast: Hull, ref: Hull):
@@ -39,8 +90,9 @@ def test_fast_equals_reference_random(seed, n_cameras, kind, distortion):
     rig = random_rig(gen, n_cameras, distortion=distortion, inside=seed % 3 == 0)
     masks = random_masks(gen, rig, kind)
     grid = _random_grid(gen, 0.06 + 0.1 * float(torch.rand(1, generator=gen)))
-    fast = carve(masks[None], rig.batch(), [grid])[0]
-    assert_same(fast, carve_reference(masks, rig, grid))
+    expected = numpy_reference(masks, rig, grid)
+    assert_same(carve(masks[None], rig.batch(), [grid])[0], expected)
+    assert_same(carve_reference(masks, rig, grid), expected)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -49,7 +101,7 @@ def test_fast_equals_reference_uniform_masks(kind):
     rig = random_rig(gen, 3)
     masks = random_masks(gen, rig, kind)
     grid = _random_grid(gen, 0.09)
-    assert_same(carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid))
+    assert_same(carve(masks[None], rig.batch(), [grid])[0], numpy_reference(masks, rig, grid))
 
 
 def test_batch_of_views_and_grids_with_different_camera_counts():
@@ -65,8 +117,8 @@ def test_batch_of_views_and_grids_with_different_camera_counts():
     grids = [_random_grid(gen, 0.07), _random_grid(gen, 0.13), _random_grid(gen, 0.045)]
     hulls = carve(stacked, RigBatch.stack(rigs), grids)
     assert len(hulls) == 9
-    for (v, g), hull in zip(itertools.product(range(3), range(3)), hulls):
-        assert_same(hull, carve_reference(masks[v], rigs[v], grids[g]))
+    for (v, g), hull in zip(itertools.product(range(3), range(3)), hulls, strict=True):
+        assert_same(hull, numpy_reference(masks[v], rigs[v], grids[g]))
 
 
 @pytest.mark.parametrize("voxel", [0.05, 0.035])
@@ -77,8 +129,40 @@ def test_dummy_in_studio_equals_reference(voxel):
     sil = render(body, pose, rig)
     grid = VoxelGrid.from_bounds(voxel_size=voxel)
     fast = carve(sil, rig.batch(), [grid])[0]
-    assert_same(fast, carve_reference(sil[0], rig, grid))
+    assert_same(fast, numpy_reference(sil[0], rig, grid))
+    assert_same(carve_reference(sil[0], rig, grid), fast)
     assert fast.boundary_voxels > 100 and fast.inner_voxels > 10
+
+
+@pytest.mark.parametrize("seed,n_views,distortion", list(itertools.product(range(3), [2, 4], [False, True])))
+def test_random_batches_equal_reference(seed, n_views, distortion):
+    """Views of different camera counts (padded cameras) and grids carved in one call."""
+    gen = torch.Generator().manual_seed(500 + 10 * seed + n_views + 100 * distortion)
+    rigs = [random_rig(gen, int(torch.randint(1, 6, (1,), generator=gen)), distortion=distortion,
+                       inside=bool(torch.rand(1, generator=gen) < 0.3)) for _ in range(n_views)]
+    masks = [random_masks(gen, r, KINDS[int(torch.randint(0, 4, (1,), generator=gen))]) for r in rigs]
+    stacked = torch.zeros(n_views, max(len(r) for r in rigs), max(m.shape[1] for m in masks),
+                          max(m.shape[2] for m in masks), dtype=torch.bool)
+    for v, m in enumerate(masks):
+        stacked[v, :m.shape[0], :m.shape[1], :m.shape[2]] = m
+    grids = [_random_grid(gen, 0.06 + 0.1 * float(torch.rand(1, generator=gen))) for _ in range(2)]
+    items = [(v, int(torch.randint(0, 2, (1,), generator=gen))) for v in range(n_views)]
+    for (v, g), hull in zip(items, carve(stacked, RigBatch.stack(rigs), grids, items), strict=True):
+        assert_same(hull, numpy_reference(masks[v], rigs[v], grids[g]))
+
+
+@pytest.mark.parametrize("seed,distortion,kind", list(itertools.product(range(2), [False, True], ["full", "blobs"])))
+def test_pixels_beyond_a_camera_image_are_ignored(seed, distortion, kind):
+    """Set pixels in a smaller camera's padding (beyond its own width or height) are off its image."""
+    gen = torch.Generator().manual_seed(70 + seed)
+    rig = random_rig(gen, 3, distortion=distortion)
+    masks = random_masks(gen, rig, kind)
+    for c in range(len(rig)):
+        w, h = (int(s) for s in rig.sizes[c])
+        masks[c, h:, :] = True
+        masks[c, :, w:] = True
+    grid = VoxelGrid.from_bounds((-3.0, -3.0, -1.0, 3.0, 3.0, 3.0), 0.15)  # reaching beyond the cameras' views
+    assert_same(carve(masks[None], rig.batch(), [grid])[0], numpy_reference(masks, rig, grid))
 
 
 def _top_camera(mask_columns):
@@ -95,7 +179,8 @@ def test_volume_formula_hand_checked_half_voxel():
     grid = VoxelGrid.from_bounds((0.0, 0.0, 0.0, 0.2, 0.1, 0.1), 0.1)
     assert grid.shape == (2, 1, 1)
     rig, masks = _top_camera(slice(5, 6))  # only the x = 0 vertices are internal
-    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid)):
+    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid),
+                 numpy_reference(masks, rig, grid)):
         assert hull.inner_voxels == 0 and hull.boundary_voxels == 1
         assert hull.boundary_index.tolist() == [[0, 0, 0]]
         assert hull.boundary_codes.tolist() == [0b01010101]  # the dx = 0 vertices
@@ -105,7 +190,8 @@ def test_volume_formula_hand_checked_half_voxel():
 def test_volume_formula_hand_checked_one_and_a_half_voxels():
     grid = VoxelGrid.from_bounds((0.0, 0.0, 0.0, 0.2, 0.1, 0.1), 0.1)
     rig, masks = _top_camera(slice(5, 11))  # vertices at x = 0 and 0.1 internal
-    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid)):
+    for hull in (carve(masks[None], rig.batch(), [grid])[0], carve_reference(masks, rig, grid),
+                 numpy_reference(masks, rig, grid)):
         assert hull.inner_voxels == 1 and hull.boundary_voxels == 1
         assert hull.boundary_index.tolist() == [[1, 0, 0]]
         assert hull.volume_m3 == pytest.approx(0.1**3 * (1 + 4 / 8), rel=1e-12)
@@ -117,7 +203,8 @@ def test_points_behind_a_camera_are_external():
     masks = torch.ones(1, 64, 64, dtype=torch.bool)
     grid = VoxelGrid.from_bounds((-1.0, -1.0, 0.0, 1.0, 1.0, 2.0), 0.1)
     hull = carve(masks[None], rig.batch(), [grid])[0]
-    assert_same(hull, carve_reference(masks, rig, grid))
+    assert_same(hull, numpy_reference(masks, rig, grid))
+    assert_same(carve_reference(masks, rig, grid), hull)
     assert (hull.boundary_centres[:, 0] > -0.1).all()  # nothing survives behind the camera (x < 0)
 
 
@@ -134,10 +221,9 @@ def test_distortion_bounds_are_conservative():
     gen = torch.Generator().manual_seed(3)
     for _ in range(200):
         x0, y0 = (torch.rand(2, generator=gen, dtype=DTYPE) - 0.5) * 1.2
-        x1, y1 = x0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4, y0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4
+        x1 = x0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4
+        y1 = y0 + torch.rand((), generator=gen, dtype=DTYPE) * 0.4
         dist = torch.randn(5, generator=gen, dtype=DTYPE) * torch.tensor([0.2, 0.05, 0.01, 0.01, 0.02], dtype=DTYPE)
-        from torchcap.cameras import distort
-
         gx, gy = torch.meshgrid(torch.linspace(float(x0), float(x1), 30, dtype=DTYPE),
                                 torch.linspace(float(y0), float(y1), 30, dtype=DTYPE), indexing="ij")
         d = distort(torch.stack([gx, gy], -1).reshape(1, -1, 2), dist[None])[0]

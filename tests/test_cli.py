@@ -11,13 +11,13 @@ import pytest
 import torch
 from PIL import Image
 
-from torchcap.cameras.calibration import read_calibration
-from torchcap.carving.carve import carve_reference
-from torchcap.cli import main
-from torchcap.carving.grid import VoxelGrid
-from torchcap.io import read_poses
 from torchcap.bodies.simple.motions import MOTIONS
+from torchcap.cameras.calibration import read_calibration
 from torchcap.cameras.presets import PRESETS
+from torchcap.carving.carve import carve_reference
+from torchcap.carving.grid import VoxelGrid
+from torchcap.cli import main
+from torchcap.io import read_poses
 
 
 def run(capsys, *argv):

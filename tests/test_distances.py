@@ -7,8 +7,8 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.bodies.simple.distances import (axis_distance, nearest_surface, segment_sdf, surface_distance, to_local,
-                                 to_local_padded, to_local_rows)
+from torchcap.bodies.frames import to_local, to_local_padded, to_local_rows
+from torchcap.bodies.simple.distances import axis_distance, nearest_surface, segment_sdf, surface_distance
 from torchcap.testing import random_poses
 
 
@@ -71,7 +71,8 @@ def test_surface_distance_matches_reference():
     sk = body(poses)
     # points around every segment: near the surface, inside, far, near rims and corners
     mids = 0.5 * (sk.starts + sk.ends)
-    pts = mids[:, torch.randint(0, 14, (400,), generator=gen)] + 0.25 * torch.randn(3, 400, 3, generator=gen, dtype=torch.float64)
+    pts = (mids[:, torch.randint(0, 14, (400,), generator=gen)]
+           + 0.25 * torch.randn(3, 400, 3, generator=gen, dtype=torch.float64))
     fast = surface_distance(body, sk, pts)
     local = to_local(pts, sk)
     for b in range(3):
@@ -93,7 +94,8 @@ def test_axis_distance_reference():
     body = SimpleDummy()
     gen = torch.Generator().manual_seed(4)
     sk = body(random_poses(gen, 2, body))
-    pts = torch.randn(2, 50, 3, generator=gen, dtype=torch.float64) * 0.5 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    pts = (torch.randn(2, 50, 3, generator=gen, dtype=torch.float64) * 0.5
+           + torch.tensor([0, 0, 1.0], dtype=torch.float64))
     fast = axis_distance(sk, pts)
     # brute force: densely sampled axis
     t = torch.linspace(0, 1, 20001, dtype=torch.float64)
@@ -173,7 +175,7 @@ def test_to_local_rows_is_the_gathered_product_to_the_last_bit(seed):
     """``to_local_rows`` sums ``[p, 1] @ M`` elementwise in the order and roundings of ``torch.bmm`` on these small
     matrices: the values of one gathered product per point, bit for bit, with the points grouped by row or not,
     in every segment or one, in both dtypes, and with the same gradient."""
-    from torchcap.bodies.simple.distances import to_local_rows_reference
+    from torchcap.bodies.frames import to_local_rows_reference
     from torchcap.fitting import deterministic
 
     body = SimpleDummy()
@@ -208,7 +210,8 @@ def _points_around_segments(gen, sk, n, dtype):
     pts = mids.gather(1, near[..., None].expand(-1, -1, 3)) + scale * torch.randn(b, n, 3, generator=gen,
                                                                                  dtype=torch.float64)
     rows = torch.arange(b).repeat_interleave(n)
-    seg = torch.where(torch.rand(b * n, generator=gen) < 0.5, near.reshape(-1), torch.randint(0, 14, (b * n,), generator=gen))
+    seg = torch.where(torch.rand(b * n, generator=gen) < 0.5, near.reshape(-1),
+                      torch.randint(0, 14, (b * n,), generator=gen))
     return pts.reshape(-1, 3).to(dtype), rows, seg
 
 

@@ -7,19 +7,26 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
+from torchcap.bodies.simple.distances import assigned_sdf, axis_distance, segment_sdf, surface_distance
+from torchcap.bodies.simple.motions import motion
 from torchcap.cameras import RigBatch, project
+from torchcap.cameras.presets import preset
 from torchcap.carving.carve import carve
-from torchcap.cli import main
-from torchcap.fitting import (FitConfig, FitTargets, Objective, assigned_sdf, capture, fit, fit_candidates, initial_posture,
-                          make_targets)
-from torchcap.bodies.simple.distances import axis_distance, segment_sdf, surface_distance
-from torchcap.errors import TorchcapError
 from torchcap.carving.grid import VoxelGrid
+from torchcap.cli import main
+from torchcap.errors import TorchcapError
+from torchcap.fitting import (
+    FitConfig,
+    FitTargets,
+    capture,
+    fit,
+    fit_candidates,
+    frame_loss,
+    initial_posture,
+    make_targets,
+)
 from torchcap.io import read_poses
 from torchcap.metrics import posture_error
-from torchcap.bodies.simple.motions import motion
-from torchcap.cameras.presets import preset
-from torchcap.bodies.simple.silhouettes import render
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +34,7 @@ def walk():
     body = SimpleDummy()
     poses = motion("walk", body)[:3]
     rig = preset("P1+top")
-    sil = render(body, poses, rig)
+    sil = body.render(poses, rig)
     grids = [VoxelGrid.from_bounds(voxel_size=0.05), VoxelGrid.from_bounds(voxel_size=0.035)]
     hulls = carve(sil, RigBatch.stack([rig] * 3), grids)  # frame-major: (f0, 50), (f0, 35), (f1, 50), ...
     return body, poses, rig, sil, hulls
@@ -51,13 +58,14 @@ def test_objective_equals_its_definition(walk, objective):
     config = FitConfig(objective=objective, weights=weights, dtype=torch.float64)
     trial = poses[:2].clone()
     trial[:, 10] += 0.2
-    obj = Objective(body, targets, config.resolved())
+    obj = frame_loss(body, targets, config.resolved())
     sk = body(trial)
-    radii = obj.radii
+    radii = body.axis_radii
     for b in range(2):
         pts = targets.points[b, targets.valid[b]][None]
         one = type(sk)(sk.starts[b:b + 1], sk.ends[b:b + 1], sk.frames[b:b + 1])
-        dist = surface_distance(body, one, pts)[0] if objective == "paper" else (axis_distance(one, pts)[0] - radii).abs()
+        dist = (surface_distance(body, one, pts)[0] if objective == "paper"
+                else (axis_distance(one, pts)[0] - radii).abs())
         d, j = dist.min(-1)
         expected = (torch.tensor(weights, dtype=torch.float64)[j] * d * d).sum()
         assert torch.isclose(obj(trial)[b] * targets.counts[b], expected, rtol=1e-9)
@@ -70,12 +78,12 @@ def test_paper_D_hand_checked():
     body = SimpleDummy()
     pose = body.standing_pose()[None]
     sk = body(pose)
-    j = body.names.index("right forearm")
+    j = body.segment_names.index("right forearm")
     mid = 0.5 * (sk.starts[0, j] + sk.ends[0, j])
     out = mid + (float(body.radii[j]) + 0.1) * torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)  # to the right
     targets = FitTargets(out[None, None], torch.ones(1, 1, dtype=torch.bool))
     weights = tuple(3.0 if k == j else 1.0 for k in range(14))
-    obj = Objective(body, targets, FitConfig(weights=weights, dtype=torch.float64).resolved())
+    obj = frame_loss(body, targets, FitConfig(weights=weights, dtype=torch.float64).resolved())
     assert torch.isclose(obj.paper_D(pose)[0], torch.tensor(3.0 * 0.01, dtype=torch.float64), rtol=1e-12)
 
 
@@ -122,7 +130,7 @@ def test_objective_gradients_finite_at_zero_pose_and_on_surfaces(walk, objective
     if objective == "improved":
         full = make_targets([hulls[0]], sil[:1], rig.batch(), [0])
         targets.distance_maps, targets.view, targets.rigs = full.distance_maps, full.view, full.rigs
-    obj = Objective(body, targets, FitConfig(objective=objective))
+    obj = frame_loss(body, targets, FitConfig(objective=objective))
     for start in (torch.zeros(1, 32), poses[:1].float()):
         p = start.clone().float().requires_grad_(True)
         obj(p).sum().backward()
@@ -149,8 +157,10 @@ def test_capture_of_rows_that_end_early(walk):
     both = [(None, make_targets([hulls[0], hulls[2]])), (torch.tensor([1]), make_targets([hulls[4]]))]
     result = capture(body, iter(both), torch.tensor([0.0, 0.1]), config)
     alone = capture(body, iter([make_targets([hulls[2]]), make_targets([hulls[4]])]), 0.1, config)
-    assert torch.equal(result.poses[:, 1], alone.poses[:, 0]) and torch.equal(result.iterations[:, 1], alone.iterations[:, 0])
-    assert torch.isnan(result.poses[1, 0]).all() and result.iterations[1, 0] == 0 and torch.isfinite(result.poses[0]).all()
+    assert (torch.equal(result.poses[:, 1], alone.poses[:, 0])
+            and torch.equal(result.iterations[:, 1], alone.iterations[:, 0]))
+    assert (torch.isnan(result.poses[1, 0]).all() and result.iterations[1, 0] == 0
+            and torch.isfinite(result.poses[0]).all())
     with pytest.raises(TorchcapError, match="every row"):
         capture(body, iter([(torch.tensor([1]), make_targets([hulls[0]]))]), 0.0, config)
     with pytest.raises(TorchcapError, match="among the rows"):
@@ -163,7 +173,8 @@ def test_candidates_keep_each_rows_lowest_objective(walk):
     targets = make_targets([hulls[0], hulls[0]])
     good, bad = poses[:1].clone(), poses[:1].clone()
     bad[0, 10] += 0.8  # an arm swung far away
-    starts = torch.stack([torch.cat([good, bad]), torch.cat([bad, good])])  # (K=2, B=2, 32): the good start differs per row
+    # (K=2, B=2, 32): the good start differs per row
+    starts = torch.stack([torch.cat([good, bad]), torch.cat([bad, good])])
     config = FitConfig(max_iterations=30, dtype=torch.float64)
     result = fit_candidates(body, starts, targets, config)
     alone = [fit(body, starts[k], targets, config) for k in range(2)]
@@ -184,7 +195,7 @@ def test_capture_with_prediction_tracks_at_least_as_well(walk):
     predicted = capture(body, iter(frames), 0.0, FitConfig(**kw))  # the improved objective predicts by default
     assert torch.equal(plain.poses[:2], predicted.poses[:2])  # no prediction before two frames exist
     assert (predicted.iterations[2:] > plain.iterations[2:]).all()  # two starts per row from frame 2 on
-    final = [Objective(body, frames[2], FitConfig(**kw).resolved())(r.poses[2].float()) for r in (plain, predicted)]
+    final = [frame_loss(body, frames[2], FitConfig(**kw).resolved())(r.poses[2].float()) for r in (plain, predicted)]
     assert float(final[1][0]) <= float(final[0][0]) * 1.05
 
 
@@ -257,32 +268,42 @@ def test_config_validation():
     body = SimpleDummy()
     points = torch.zeros(1, 4, 3, dtype=torch.float64)
     with pytest.raises(TorchcapError, match="14 positive numbers"):
-        Objective(body, FitTargets(points, torch.ones(1, 4, dtype=torch.bool)), FitConfig(weights=(1.0,) * 3).resolved())
+        frame_loss(body, FitTargets(points, torch.ones(1, 4, dtype=torch.bool)),
+                   FitConfig(weights=(1.0,) * 3).resolved())
 
 
 def test_step_defaults_per_objective():
-    from torchcap.fitting import (CONTAINMENT_WEIGHT, MESH_PAPER_TRACKING, SIMPLE_IMPROVED_TRACKING, STEP_DEFAULTS,
-                              STOP_DEFAULTS)
-
-    for objective, (lr, decay) in STEP_DEFAULTS.items():
-        for body in ("simple", "mesh"):
-            resolved = FitConfig(objective=objective).resolved(body)
-            own = {("mesh", "paper"): MESH_PAPER_TRACKING, ("simple", "improved"): SIMPLE_IMPROVED_TRACKING}.get(
-                (body, objective), {})
-            assert (resolved.lr, resolved.lr_decay) == (own.get("lr", lr), own.get("lr_decay", decay))
-            rel_tol, patience, cap = STOP_DEFAULTS[objective]
-            assert (resolved.rel_tol, resolved.patience, resolved.max_iterations) == (
-                own.get("rel_tol", rel_tol), own.get("patience", patience), own.get("max_iterations", cap))
-            assert resolved.weights == own.get("weights")
-            assert resolved.containment_weight == own.get("containment_weight", CONTAINMENT_WEIGHT)
-            assert resolved.containment_huber_m == own.get("containment_huber_m", 0.0)
+    """The presets, written out by hand: each (body, objective) resolves to these values, and given values win."""
+    plain = {"lr": 0.015, "lr_decay": 0.98, "rel_tol": 1e-3, "patience": 10, "max_iterations": 150,
+             "adam_eps": 1e-8, "predict": False, "containment_weight": 10.0, "containment_huber_m": 0.0,
+             "weights": None}
+    improved = {**plain, "lr": 0.01, "lr_decay": 1.0, "predict": True}
+    expected = {
+        ("simple", "paper"): plain,
+        ("simple", "axis"): plain,
+        ("simple", "improved"): {**improved, "containment_weight": 30.0, "containment_huber_m": 0.01,
+                                 "rel_tol": 1e-4, "patience": 20, "max_iterations": 300},
+        ("mesh", "paper"): {**plain, "lr": 0.03, "lr_decay": 1.0, "rel_tol": 3e-5, "patience": 15,
+                            "max_iterations": 250, "adam_eps": 1e-3, "weights": (0.5, 0.5) + (1.0,) * 13},
+        ("mesh", "axis"): {**plain, "adam_eps": 1e-3},
+        ("mesh", "improved"): {**improved, "adam_eps": 1e-4},
+        ("a body without presets", "improved"): improved,
+    }
+    for (body, objective), values in expected.items():
+        resolved = FitConfig(objective=objective).resolved(body)
+        assert {k: getattr(resolved, k) for k in values} == values, (body, objective)
     assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003
     mine = FitConfig(objective="paper", rel_tol=0.01, weights=(2.0,) * 15).resolved("mesh")  # given values win
-    assert (mine.rel_tol, mine.weights, mine.patience) == (0.01, (2.0,) * 15, MESH_PAPER_TRACKING["patience"])
+    assert (mine.rel_tol, mine.weights, mine.patience) == (0.01, (2.0,) * 15, 15)
     mine = FitConfig(objective="improved", containment_weight=5.0).resolved("simple")
-    assert (mine.containment_weight, mine.rel_tol) == (5.0, SIMPLE_IMPROVED_TRACKING["rel_tol"])
-    from torchcap.errors import TorchcapError
+    assert (mine.containment_weight, mine.rel_tol) == (5.0, 1e-4)
+    from torchcap.fitting.objectives import get
 
+    costs = {(b, o): get(o).relative_cost(b) for b in ("simple", "mesh") for o in ("paper", "axis", "improved")}
+    assert costs == {("simple", "paper"): 1.0, ("simple", "axis"): 1.0, ("simple", "improved"): 4.0,
+                     ("mesh", "paper"): 1.0, ("mesh", "axis"): 1.0, ("mesh", "improved"): 0.9}
+    with pytest.raises(TorchcapError, match="objective must be one of paper, axis, improved"):
+        FitConfig(objective="nope").validate()
     for name in ("containment_weight", "containment_huber_m"):
         with pytest.raises(TorchcapError, match=name):
             FitConfig(**{name: -1.0}).validate()
@@ -292,7 +313,7 @@ def test_targets_keep_the_largest_component_unless_asked():
     """A phantom not joined to the body is dropped (the paper's tracker never reaches it)."""
     body, rig = SimpleDummy(), preset("P1+top")
     a, b = body.standing_pose((-1.0, -1.0)), body.standing_pose((1.0, 1.2))
-    sil = render(body, torch.stack([a, b]), rig)
+    sil = body.render(torch.stack([a, b]), rig)
     masks = (sil[0] | sil[1])[None]
     hull = carve(masks, rig.batch(), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
     keep = hull.connected()
@@ -313,13 +334,13 @@ from torchcap.carving.carve import carve
 from torchcap.carving.grid import VoxelGrid
 from torchcap.bodies.simple.motions import motion
 from torchcap.cameras.presets import preset
-from torchcap.bodies.simple.silhouettes import render
 body = SimpleDummy()
 poses = motion("walk", body)[:1]
 hulls = []
 for name in ("P1+top", "P1"):
     rig = preset(name)
-    hulls += carve(render(body, poses, rig), RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=v) for v in (0.05, 0.02)])
+    hulls += carve(body.render(poses, rig), RigBatch.stack([rig]),
+                   [VoxelGrid.from_bounds(voxel_size=v) for v in (0.05, 0.02)])
 targets = F.make_targets(hulls)
 start = F.initial_posture(body, targets, 0.0)
 result = F.fit(body, start, targets, F.FitConfig(max_iterations_first=150, max_iterations=40), first=True)
@@ -350,11 +371,11 @@ def test_linear_projection_of_samples_equals_project(body_name):
     poses = body.clamp(body.standing_pose()[None].repeat(rows, 1)
                        + 0.6 * (torch.rand(rows, 32, generator=gen, dtype=torch.float64) - 0.5))
     rig = preset("P1+top")
-    masks = render(body, poses[:1], rig)
+    masks = body.render(poses[:1], rig)
     hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
     targets = make_targets([hull] * rows, masks, rig.batch(), [0] * rows)
     for dtype in (torch.float64, torch.float32):
-        objective = Objective(body, targets, FitConfig(objective="improved", dtype=dtype))
+        objective = frame_loss(body, targets, FitConfig(objective="improved", dtype=dtype))
         assert objective.linear_cameras
         sk = body(poses.to(dtype))
         fast, slow = objective._sample_pixels(sk), objective._sample_pixels_reference(sk)
@@ -403,11 +424,11 @@ def test_containment_term_against_pointwise_reference(tau):
     truth = body.standing_pose()[None]
     poses = body.clamp(truth.repeat(2, 1) + 0.5 * (torch.rand(2, 32, generator=gen, dtype=torch.float64) - 0.5))
     poses[1, 0] += 0.3  # the whole body moved 0.3 m off its silhouettes
-    masks = render(body, truth, rig)
+    masks = body.render(truth, rig)
     hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
     targets = make_targets([hull] * 2, masks, rig.batch(), [0, 0])
-    objective = Objective(body, targets, FitConfig(objective="improved", containment_huber_m=tau, samples_per_segment=8,
-                                                   dtype=torch.float64))
+    objective = frame_loss(body, targets, FitConfig(objective="improved", containment_huber_m=tau,
+                                                    samples_per_segment=8, dtype=torch.float64))
     value = objective._containment(body(poses))
     expected = _containment_reference(objective, poses, tau)
     assert (expected > 0).all()
@@ -421,13 +442,13 @@ def test_containment_term_against_pointwise_reference(tau):
 
 def test_surface_samples_of_a_thinner_body_are_quiet(caplog):
     """trimesh's even sampler warns when it keeps fewer points than asked; the fit asks for four times what it
-    keeps, so :func:`torchcap.bodies.simple.meshes.even_surface_samples` holds that warning back and returns the same points."""
+    keeps, so :func:`torchcap.bodies.simple.meshes.even_surface_samples` holds that warning back and returns the
+    same points."""
     import logging
 
     import numpy as np
     import trimesh
 
-    from torchcap.fitting import surface_samples
     from torchcap.bodies.simple.meshes import even_surface_samples
 
     box = trimesh.creation.box((0.1, 0.2, 0.3))
@@ -442,7 +463,7 @@ def test_surface_samples_of_a_thinner_body_are_quiet(caplog):
     with torch.no_grad():
         body.radii[1:] *= 0.8  # a segment of this body keeps 190 of the 192 points asked for
     with caplog.at_level(logging.WARNING, logger="trimesh"):
-        samples = surface_samples(body, 48)
+        samples = body.surface_samples(48)
     assert caplog.text == ""
     assert samples.shape == (14, 48, 3) and torch.isfinite(samples).all()
     with caplog.at_level(logging.WARNING, logger="trimesh"):

@@ -7,8 +7,18 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.bodies.mesh.model import (HEIGHT, N_PARAMS, PARAM_SLICES, SEGMENTS, SHIPPED_SAMPLES, MeshDummy, _bind_vertices,
-                                _sample_patches, load_surface, write_surface)
+from torchcap.bodies.mesh.model import (
+    HEIGHT,
+    N_PARAMS,
+    PARAM_SLICES,
+    SEGMENTS,
+    SHIPPED_SAMPLES,
+    MeshDummy,
+    _bind_vertices,
+    _sample_patches,
+    load_surface,
+    write_surface,
+)
 from torchcap.rotations import axis_rotation
 
 

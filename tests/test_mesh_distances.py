@@ -7,12 +7,22 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.bodies.simple.distances import to_local_rows
+from torchcap.bodies.frames import to_local_rows
+from torchcap.bodies.mesh.distances import (
+    _nearest_node,
+    closest_on_faces,
+    face_sq_distance,
+    face_table,
+    field_sq_distance,
+    field_sq_distance_all,
+    nearest_field_segment,
+    nearest_patch_face,
+    patch_distances_reference,
+    patch_sq_distance,
+    point_triangle,
+    posed_face_sq_distance,
+)
 from torchcap.bodies.mesh.model import MeshDummy
-from torchcap.bodies.mesh.distances import (_nearest_node, closest_on_faces, face_sq_distance, face_table, field_sq_distance,
-                                     field_sq_distance_all, nearest_field_segment, nearest_patch_face,
-                                     patch_distances_reference, patch_sq_distance, point_triangle,
-                                     posed_face_sq_distance)
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +92,8 @@ def test_closest_on_faces_equals_point_triangle(dtype):
 @pytest.mark.parametrize("where", ["face", "edge", "vertex", "off"])
 def test_gradients_are_finite_on_the_surface(where):
     a, b, c = (torch.tensor(v, dtype=torch.float64) for v in ([0, 0, 0], [1, 0, 0], [0, 1, 0]))
-    point = {"face": [0.2, 0.3, 0.0], "edge": [0.5, 0.0, 0.0], "vertex": [1.0, 0.0, 0.0], "off": [0.3, -0.4, 0.2]}[where]
+    point = {"face": [0.2, 0.3, 0.0], "edge": [0.5, 0.0, 0.0], "vertex": [1.0, 0.0, 0.0],
+             "off": [0.3, -0.4, 0.2]}[where]
     p = torch.tensor(point, dtype=torch.float64, requires_grad=True)
     sq, _ = point_triangle(p, a, b, c)
     (g,) = torch.autograd.grad(sq, p)

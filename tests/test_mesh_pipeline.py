@@ -8,18 +8,18 @@ import torch
 
 from torchcap import MeshDummy
 from torchcap.bodies import parameter_names, segment_names
-from torchcap.cameras import RigBatch
-from torchcap.carving.carve import carve
-from torchcap.cli import main
-from torchcap.fitting import FitConfig, FitTargets, Objective, fit, initial_posture, make_targets
-from torchcap.carving.grid import VoxelGrid
-from torchcap.io import read_poses
 from torchcap.bodies.mesh.model import vertex_error
 from torchcap.bodies.mesh.motions import motion
 from torchcap.bodies.mesh.render import render_mesh_camera
+from torchcap.cameras import RigBatch
 from torchcap.cameras.presets import preset
-from torchcap.bodies.simple.silhouettes import render
-from torchcap.sweep import MESH_RESULT_COLUMNS, run
+from torchcap.carving.carve import carve
+from torchcap.carving.grid import VoxelGrid
+from torchcap.cli import main
+from torchcap.errors import TorchcapError
+from torchcap.fitting import FitConfig, FitTargets, fit, frame_loss, initial_posture, make_targets
+from torchcap.io import read_poses
+from torchcap.sweep import RESULT_COLUMNS, result_columns, run
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +40,10 @@ def test_paper_D_hand_checked_under_the_soles(dummy):
     stand = dummy.standing_pose()[None]
     for weight in (1.0, 2.0):
         weights = (1.0,) * 13 + (weight, weight)
-        objective = Objective(dummy, _targets(pts), FitConfig(weights=weights, dtype=torch.float64).resolved())
+        objective = frame_loss(dummy, _targets(pts), FitConfig(weights=weights, dtype=torch.float64).resolved())
         assert float(objective.paper_D(stand)[0]) == pytest.approx(weight * len(pts) * 1e-4, rel=1e-9)
-        d2, j, outside = objective._closest(dummy(stand), surfaces=True, exact=True)
-        assert set(j.tolist()) == {13, 14} and bool(outside.all())
+        closest = objective.surface.closest(dummy(stand), exact=True)
+        assert set(closest.segment.tolist()) == {13, 14} and bool(closest.outside.all())
 
 
 def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
@@ -54,15 +54,16 @@ def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
     picks = torch.randint(0, tri.shape[0], (300,), generator=gen)
     on_surface = torch.cat([tri[picks[:100], 0], 0.5 * (tri[picks[100:200], 0] + tri[picks[200:], 1]),
                             tri[picks[200:]].mean(1)])
-    masks = render(dummy, dummy.standing_pose()[None], preset("P1+top"))
+    masks = dummy.render(dummy.standing_pose()[None], preset("P1+top"))
     rigs = RigBatch.stack([preset("P1+top")])
     for objective in ("paper", "axis", "improved"):
         targets = _targets(on_surface)
         if objective == "improved":
             from torchcap.fitting import silhouette_distance_maps
 
-            targets = FitTargets(targets.points, targets.valid, silhouette_distance_maps(masks), torch.zeros(1, dtype=torch.long), rigs)
-        obj = Objective(dummy, targets, FitConfig(objective=objective).resolved())
+            targets = FitTargets(targets.points, targets.valid, silhouette_distance_maps(masks),
+                                 torch.zeros(1, dtype=torch.long), rigs)
+        obj = frame_loss(dummy, targets, FitConfig(objective=objective).resolved())
         for pose in (dummy.standing_pose()[None], dummy.standing_pose()[None] + 0.05):
             p = pose.float().clone().requires_grad_(True)
             obj(p).sum().backward()
@@ -73,7 +74,7 @@ def test_mesh_objective_gradients_are_finite_on_the_surface(dummy):
 def carved(dummy):
     poses = motion("walk", dummy)[[0, 1]]
     rig = preset("P1+top")
-    masks = render(dummy, poses, rig)
+    masks = dummy.render(poses, rig)
     hulls = carve(masks, RigBatch.stack([rig, rig]), [VoxelGrid.from_bounds(voxel_size=0.035)])
     return poses, rig, masks, hulls
 
@@ -137,7 +138,7 @@ def test_sweep_with_the_mesh_body(tmp_path):
     config.write_text(MESH_SWEEP)
     table = run(config, tmp_path / "out")
     results = pd.read_csv(tmp_path / "out" / "results.csv")
-    assert list(results.columns) == MESH_RESULT_COLUMNS  # vertex_error_mm last
+    assert list(results.columns) == result_columns("mesh") == RESULT_COLUMNS + ["vertex_error_mm"]
     assert len(results) == 4 and results["vertex_error_mm"].between(0.5, 80).all()
     assert (results["volume_ratio"] > 1).all()
     parts = pd.read_csv(tmp_path / "out" / "parts.csv")
@@ -178,7 +179,7 @@ def test_render_capture_and_mesh_commands(tmp_path, capsys, dummy):
 
     mesh = trimesh.load(ply, process=False)
     assert len(mesh.faces) == len(dummy.faces) and mesh.is_watertight
-    with pytest.raises(Exception):
+    with pytest.raises(TorchcapError, match="posture parameters of the simple body"):
         read_poses(fitted, body="simple")
 
 
@@ -189,11 +190,12 @@ def test_subset_keeps_each_centres_triangle(dummy):
     pts = tri[torch.randint(0, tri.shape[0], (40,), generator=gen)].mean(1) + 0.01
     points = torch.stack([pts[:20], pts[20:]])
     targets = FitTargets(points, torch.ones(2, 20, dtype=torch.bool))
-    objective = Objective(dummy, targets, FitConfig().resolved("mesh"))
+    objective = frame_loss(dummy, targets, FitConfig().resolved("mesh"))
     poses = dummy.standing_pose()[None].repeat(2, 1).float()
     full = objective(poses)
     part = objective.subset(torch.tensor([1]))
-    assert torch.equal(part._face, objective._face[20:]) and part._calls == objective._calls
+    assert (torch.equal(part.surface._face, objective.surface._face[20:])
+            and part.surface._calls == objective.surface._calls)
     assert torch.allclose(part(poses[1:]), full[1:])
 
 
@@ -235,14 +237,14 @@ def test_between_searches_the_objective_is_an_upper_bound(dummy):
     pts = pts + 0.02 * torch.randn(300, 3, generator=gen, dtype=torch.float64)
     targets = FitTargets(pts[None], torch.ones(1, 300, dtype=torch.bool))
     config = FitConfig().resolved("mesh")
-    running = Objective(dummy, targets, config)
+    running = frame_loss(dummy, targets, config)
     start = dummy.standing_pose()[None].float()
     running(start)  # searches
     moved = start.clone()
     moved[0, 3:] += 0.04 * torch.randn(29, generator=gen).float()  # every joint turns by a few degrees
     moved = dummy.clamp(moved.double()).float()
     stale = running(moved)  # the second call: no search
-    exact = Objective(dummy, targets, config)(moved)
+    exact = frame_loss(dummy, targets, config)(moved)
     assert stale.item() >= exact.item() * (1 - 1e-5)
     assert stale.item() > exact.item() * 1.001  # the posture moved enough for some centre's triangle to change
     assert torch.allclose(running(moved, exact=True), exact, rtol=1e-6)
@@ -255,6 +257,6 @@ def test_final_evaluation_is_one_exact_search(dummy, carved, objective):
     targets = _first_frame_targets(carved, objective)
     config = FitConfig(objective=objective).resolved("mesh")
     posture = (poses[:1] + 0.02).float()
-    loss, D = Objective(dummy, targets, config).final(posture)
-    assert torch.allclose(loss, Objective(dummy, targets, config)(posture, exact=True))
-    assert torch.allclose(D, Objective(dummy, targets, config).paper_D(posture))
+    loss, D = frame_loss(dummy, targets, config).final(posture)
+    assert torch.allclose(loss, frame_loss(dummy, targets, config)(posture, exact=True))
+    assert torch.allclose(D, frame_loss(dummy, targets, config).paper_D(posture))

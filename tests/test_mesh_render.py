@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from torchcap.cameras import Rig, pixel_rays
-from torchcap.errors import TorchcapError
 from torchcap.bodies.mesh.model import MeshDummy
 from torchcap.bodies.mesh.render import back_facing, render_mesh, render_mesh_camera
+from torchcap.cameras import Rig, pixel_rays
 from torchcap.cameras.presets import preset
+from torchcap.errors import TorchcapError
 
 
 @pytest.fixture(scope="module")
@@ -20,7 +20,8 @@ def posed():
 
 
 def ray_hits(origin, dirs, tri):
-    """Moller-Trumbore: does each ray (origin, dirs (N, 3)) hit any triangle (F, 3, 3)? Also the smallest edge margin."""
+    """Moller-Trumbore: does each ray (origin, dirs (N, 3)) hit any triangle (F, 3, 3)? Also the smallest edge
+    margin."""
     v0, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     hits, margins = np.zeros(len(dirs), bool), np.full(len(dirs), np.inf)
     for i, d in enumerate(dirs):

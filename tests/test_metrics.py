@@ -7,8 +7,8 @@ import torch
 
 from torchcap import SimpleDummy
 from torchcap.bodies.simple.model import SEGMENT_NAMES, param_index
-from torchcap.metrics import mean_axis_distance, part_errors, posture_error, summary
 from torchcap.bodies.simple.motions import motion
+from torchcap.metrics import mean_axis_distance, part_errors, posture_error, summary
 from torchcap.testing import random_poses
 
 

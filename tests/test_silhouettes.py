@@ -6,11 +6,19 @@ import pytest
 import torch
 
 from torchcap import SimpleDummy
-from torchcap.cameras import DTYPE, make_rig, nearest_pixel, pixel_rays, project
 from torchcap.bodies.simple.distances import segment_sdf
 from torchcap.bodies.simple.meshes import solid_meshes
+from torchcap.bodies.simple.silhouettes import (
+    BOX,
+    CYLINDER,
+    Primitives,
+    dummy_primitives,
+    ray_hits,
+    render,
+    render_camera,
+)
+from torchcap.cameras import DTYPE, make_rig, nearest_pixel, pixel_rays, project
 from torchcap.cameras.presets import preset
-from torchcap.bodies.simple.silhouettes import BOX, CYLINDER, Primitives, dummy_primitives, ray_hits, render, render_camera
 from torchcap.testing import random_poses, random_rig
 
 
@@ -53,7 +61,8 @@ def _surface_samples(body, poses, sections=160, spacing=0.004):
         local, _ = __import__("trimesh").sample.sample_surface_even(mesh, int(mesh.area / spacing**2) + 1, seed=j)
         local = torch.tensor(local, dtype=DTYPE)
         pts.append(torch.einsum("bck,nk->bnc", sk.frames[:, j], local) + sk.starts[:, j, None])
-        pts.append(torch.einsum("bck,nk->bnc", sk.frames[:, j], torch.tensor(mesh.vertices, dtype=DTYPE)) + sk.starts[:, j, None])
+        pts.append(torch.einsum("bck,nk->bnc", sk.frames[:, j], torch.tensor(mesh.vertices, dtype=DTYPE))
+                   + sk.starts[:, j, None])
     return torch.cat(pts, 1)
 
 

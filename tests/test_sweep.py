@@ -15,12 +15,13 @@ from PIL import Image
 
 from torchcap.bodies.simple.model import SEGMENT_NAMES, parameter_names
 from torchcap.cameras.calibration import write_calibration
+from torchcap.cameras.presets import preset
 from torchcap.cli import main
 from torchcap.errors import TorchcapError
-from torchcap.report import write_report
-from torchcap.cameras.presets import preset
 from torchcap.fingerprint import code_fingerprint, code_text, package_fingerprint
-from torchcap.sweep import RESULT_COLUMNS, Store, _camera_subset, load_config, parse_config, plan, run
+from torchcap.report import write_report
+from torchcap.sweep import RESULT_COLUMNS, Store, load_config, parse_config, plan, run
+from torchcap.sweep.run import _camera_subset
 
 SMALL = """
 title = "small"
@@ -93,8 +94,8 @@ def test_rig_inside_another_reuses_its_silhouettes(small):
     """P1's cameras are P1+top's first four: the sweep takes P1's silhouettes from P1+top's render."""
     from torchcap.bodies.simple.model import SimpleDummy
     from torchcap.bodies.simple.motions import motion
-    from torchcap.cameras.presets import preset_rigs
     from torchcap.bodies.simple.silhouettes import render
+    from torchcap.cameras.presets import preset_rigs
 
     poses = motion("walk")[:2]
     small_rig, big_rig, other = (preset_rigs(r, poses) for r in ("P1", "P1+top", "P2"))
@@ -246,7 +247,8 @@ def test_code_text_ignores_documentation_only(tmp_path):
         return code_text(path)
 
     base = text('"""Module."""\nimport math\n\n\ndef f(a, b):\n    """Doc."""\n    return a - b * math.pi\n')
-    same = ('import math  # why\ndef f(a, b):\n    "other doc"\n    # note\n    return (a -\n            b * math.pi)\n',
+    same = ('import math  # why\ndef f(a, b):\n    "other doc"\n    # note\n'
+            '    return (a -\n            b * math.pi)\n',
             'import math\n\n\ndef f(a, b):\n    return a - b * math.pi\n    """trailing note"""\n')
     for source in same:
         assert text(source) == base
@@ -281,7 +283,8 @@ def test_plan_batches_rows_of_a_motion():
     done = {("walk", "P1", 50.0, "paper")}
     assert [(t.motion, len(t.groups), t.objectives) for t in plan(config, done)] == [
         ("walk", 3, ("paper",)), ("walk", 4, ("improved",)), ("run", 4, ("paper", "improved"))]
-    one = parse_config({"motions": ["walk"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35], "run": {"rows_per_task": 3}})
+    one = parse_config({"motions": ["walk"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35],
+                        "run": {"rows_per_task": 3}})
     assert [len(t.groups) for t in plan(one)] == [3, 1]
 
 
@@ -346,11 +349,13 @@ max_iterations_first = 120
 
 @pytest.mark.parametrize("body", ["simple", "mesh"])
 def test_joint_batches_give_each_motion_its_own_numbers(tmp_path, body):
-    """The paper's and the axis objective fit every motion's rows in one batch (JOINT_OBJECTIVES): to the last
-    bit what each motion's fit gives alone. Motions of different lengths: the run's rows leave after 2 frames."""
-    from torchcap.sweep import JOINT_OBJECTIVES, Unit, fit_unit, plan, prepare_task, units_of
+    """The paper's and the axis objective fit every motion's rows in one batch (their ``batch_independent``): to
+    the last bit what each motion's fit gives alone. Motions of different lengths: the run's rows leave after 2
+    frames."""
+    from torchcap.fitting import objective, objective_names
+    from torchcap.sweep import Unit, fit_unit, plan, prepare_task, units_of
 
-    assert set(JOINT_OBJECTIVES) == {"paper", "axis"}
+    assert {o for o in objective_names() if objective(o).batch_independent} == {"paper", "axis"}
     text = JOINT.replace('motions = [', f'body = "{body}"\nmotions = [')
     if body == "mesh":
         text = text.replace('voxel_mm = [50]', 'voxel_mm = [45]').replace('"paper", "axis"', '"paper"')
@@ -465,9 +470,9 @@ def _tick_interval():
 
 def test_local_cluster_workers_keep_glibc_adaptive_trimming():
     distributed = pytest.importorskip("dask.distributed")
-    from torchcap.sweep import QUIET_CLUSTER, local_cluster
-
     import os
+
+    from torchcap.sweep import QUIET_CLUSTER, local_cluster
 
     before = os.environ.get("MALLOC_TRIM_THRESHOLD_")
     os.environ["MALLOC_TRIM_THRESHOLD_"] = "65536"  # as an earlier cluster's nannies leave it in this process
@@ -488,8 +493,8 @@ def test_report_has_tables_curves_and_overlays(small):
     _, out, table = small
     path = write_report(out)
     text = path.read_text()
-    for heading in ("## walk", "### walk, objective `paper`", "### walk, objective `improved`", "## Objectives compared",
-                    "## Times", "| Standard deviation |", "| Variance |"):
+    for heading in ("## walk", "### walk, objective `paper`", "### walk, objective `improved`",
+                    "## Objectives compared", "## Times", "| Standard deviation |", "| Variance |"):
         assert heading in text
     # 3 frames only: the paper's whole-sequence statistics are not set beside ours
     assert "(10.26)" not in text and "No configuration of this sweep matches" in text
@@ -544,7 +549,8 @@ def test_demo_writes_a_report(tmp_path, capsys):
 
 def test_workers_option_runs_a_local_cluster(tmp_path, capsys):
     pytest.importorskip("dask.distributed")
-    config = write(tmp_path, SMALL.replace('frames = "0:3"', 'frames = "0:2"').replace('["paper", "improved"]', '"paper"'))
+    config = write(tmp_path, SMALL.replace('frames = "0:3"', 'frames = "0:2"')
+                   .replace('["paper", "improved"]', '"paper"'))
     assert main(["sweep", str(config), "--out", str(tmp_path / "one"), "--quiet", "--no-report"]) == 0
     assert main(["sweep", str(config), "--out", str(tmp_path / "two"), "--workers", "1", "--quiet", "--no-report"]) == 0
     a, b = (pd.read_csv(tmp_path / d / "results.csv") for d in ("one", "two"))

@@ -8,8 +8,8 @@ import torch
 from torchcap import SimpleDummy
 from torchcap.bodies.simple.distances import bounding_radii, inside_count
 from torchcap.bodies.simple.meshes import solid_meshes
-from torchcap.testing import random_poses
 from torchcap.bodies.simple.volume import solid_volumes, union_volume
+from torchcap.testing import random_poses
 
 
 def lattice_volume(body, pose, spacing):

@@ -1,21 +1,26 @@
 """torchcap: batched evaluation of silhouette-based, marker-free motion capture.
 
-The pipeline, one module per stage::
+The pipeline, one subpackage per stage::
 
-    motions -> body -> cameras/rigs -> silhouettes -> carve -> fit -> metrics -> sweep -> report
+    bodies (motions, silhouettes) -> cameras -> carving -> fitting -> metrics -> sweep -> report
 
-with a second body beside the first: ``mesh_body`` (its ``mesh_motions``, ``mesh_render``,
-``mesh_distances``); ``bodies`` names both.
+* :mod:`torchcap.bodies`: the body interface (:class:`torchcap.bodies.base.Body`) and its registry; the
+  paper's simple dummy (``bodies/simple``) and its mesh dummy (``bodies/mesh``), each with its motions,
+  renderer and the fit's distances to its surface;
+* :mod:`torchcap.cameras`: rig containers, the one projection path, the paper's rigs, calibration files;
+* :mod:`torchcap.carving`: voxel grids and volume intersection;
+* :mod:`torchcap.fitting`: the objectives (one object each), their presets, the batched Adam fit, tracking;
+* :mod:`torchcap.metrics`: the paper's error measures;
+* :mod:`torchcap.sweep` and :mod:`torchcap.report`: experiments from TOML configs, and their reports.
 
 Conventions used throughout (each is defined once, in the module named):
 
 * World frame (:mod:`torchcap.bodies.simple.model`): metres, z up, floor at z = 0. The active
   area is 4 m x 4 m centred on the origin (x, y in [-2, 2] m).
-* Camera frame and pixels (:mod:`torchcap.cameras`): OpenCV axes (x right,
-  y down, z forward), world-to-camera ``x_cam = R X + t``; pixel (i, j) has its
-  centre at u = i, v = j.
-* Angles are radians. The 32 posture parameters are laid out in
-  :mod:`torchcap.bodies.simple.model`.
+* Camera frame and pixels (:mod:`torchcap.cameras.rig`): OpenCV axes (x right, y down, z forward),
+  world-to-camera ``x_cam = R X + t``; pixel (i, j) has its centre at u = i, v = j.
+* Angles are radians. Each body lays out its posture parameters in its model module (both built-in
+  dummies have 32).
 * Voxel lattices (:mod:`torchcap.carving.grid`): vertex (i, j, k) sits at
   ``bounds_min + voxel_size * (i, j, k)``, index order x, y, z.
 
@@ -26,15 +31,17 @@ Batch letters in shape docstrings:
 * ``T`` frames
 * ``N`` points
 * ``J`` segments (14 for the simple dummy, 15 for the mesh dummy)
+* ``P`` posture parameters in posture shapes (``(B, P)``; 32 for both dummies), flat points over several
+  rows in point shapes (``(P, 3)``)
 * ``H x W`` image height and width
 * ``X x Y x Z`` voxels along x, y, z
 """
 
 from torchcap import metrics
+from torchcap.bodies.mesh.model import MeshDummy
 from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import Rig, RigBatch, project
 from torchcap.errors import TorchcapError
-from torchcap.bodies.mesh.model import MeshDummy
 
 __all__ = ["SimpleDummy", "MeshDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
 __version__ = "0.1.0"

@@ -13,12 +13,12 @@ from pathlib import Path
 import torch
 
 from torchcap.bodies.simple.model import SimpleDummy
+from torchcap.bodies.simple.motions import motion
+from torchcap.bodies.simple.silhouettes import render
 from torchcap.cameras import RigBatch
+from torchcap.cameras.presets import preset
 from torchcap.carving.carve import carve, carve_reference
 from torchcap.carving.grid import VoxelGrid
-from torchcap.bodies.simple.motions import motion
-from torchcap.cameras.presets import preset
-from torchcap.bodies.simple.silhouettes import render
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -77,13 +77,14 @@ def bench_carve(repeats: int = 5, voxels_mm=(50, 35, 20, 10), batch: int = 16, r
     for mm in voxels_mm:
         grid = VoxelGrid.from_bounds(voxel_size=mm / 1000)
         carve(sil[:1], one, [grid])  # warm-up
-        single = _median_ms(lambda: carve(sil[:1], one, [grid]), repeats)
-        many = _median_ms(lambda: carve(sil, rigs, [grid]), max(3, repeats // 2)) / batch
+        # B023: each timed lambda runs inside _median_ms, before the loop moves on to the next grid
+        single = _median_ms(lambda: carve(sil[:1], one, [grid]), repeats)  # noqa: B023
+        many = _median_ms(lambda: carve(sil, rigs, [grid]), max(3, repeats // 2)) / batch  # noqa: B023
         batched_ms[mm] = many
         n_boundary = carve(sil[:1], one, [grid])[0].boundary_voxels
         if reference:
             ref_repeats = 3 if mm >= 20 else 1
-            ref = _median_ms(lambda: carve_reference(sil[0], rig, grid), ref_repeats)
+            ref = _median_ms(lambda: carve_reference(sil[0], rig, grid), ref_repeats)  # noqa: B023
             ref_txt, ratio_txt = f"{ref:.0f}", f"{ref / many:.0f}x"
         else:
             ref_txt = ratio_txt = "-"
@@ -97,9 +98,10 @@ def bench_carve(repeats: int = 5, voxels_mm=(50, 35, 20, 10), batch: int = 16, r
 
 def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improved")) -> str:
     """Fit time per (rig, frame), walk, 35 mm, a batch of 6 five-camera rigs tracked over the 42 frames."""
-    from torchcap.fitting import FitConfig, capture, make_targets
-    from torchcap.metrics import posture_error
     from torchcap.cameras.presets import preset_rigs
+    from torchcap.fitting import FitConfig, capture, make_targets
+    from torchcap.fitting import objective as objective_spec
+    from torchcap.metrics import posture_error
 
     body = SimpleDummy()
     poses = motion("walk", body)
@@ -112,10 +114,11 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
     rows = ["| objective | ms per (rig, frame), fit only (median over frames) | ms per (rig, frame), whole sequence "
             "| iterations per frame (mean) | P1+top mean error (mm) |", "| --- | --- | --- | --- | --- |"]
     for objective in objectives:
+        # B023: capture() below consumes frames() within this iteration
         def frames():
             for f in range(len(poses)):
                 hs = [hulls[n][f] for n in names]
-                if objective == "improved":
+                if objective_spec(objective).needs_silhouettes:  # noqa: B023
                     masks = torch.stack([sils[n][f] for n in unique])
                     yield make_targets(hs, masks, RigBatch.stack([rigs[n][f] for n in unique]),
                                        [unique.index(n) for n in names])
@@ -127,27 +130,29 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
         total = 1000 * (time.perf_counter() - start) / len(poses) / len(names)
         median = statistics.median(result.fit_ms) / len(names)
         err = float(posture_error(body, poses, result.poses[:, 0]).mean())
-        rows.append(f"| {objective} | {median:.0f} | {total:.0f} | {result.iterations.double().mean():.0f} | {err:.1f} |")
+        rows.append(f"| {objective} | {median:.0f} | {total:.0f} | {result.iterations.double().mean():.0f} "
+                    f"| {err:.1f} |")
     return "\n".join(rows)
 
 
 def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objectives=("paper", "improved")) -> str:
     """The mesh dummy: render time per posture (5 cameras, 512 x 512), and fit time per (row, frame) tracking
     the first ``frames`` frames of its walk with the three Table 4 voxel sizes as one batch of rows."""
-    from torchcap.fitting import FitConfig, capture, make_targets
     from torchcap.bodies.mesh.model import MeshDummy, vertex_error
     from torchcap.bodies.mesh.motions import motion as mesh_motion
+    from torchcap.fitting import FitConfig, capture, make_targets
+    from torchcap.fitting import objective as objective_spec
 
     body = MeshDummy()
     poses = mesh_motion("walk", body)
     rig = preset("P1+top")
-    render(body, poses[:1], rig)
-    single = [_median_ms(lambda f=f: render(body, poses[f:f + 1], rig), repeats) for f in range(0, 42, 7)]
-    batch = _median_ms(lambda: render(body, poses[:16], rig), repeats) / 16
+    body.render(poses[:1], rig)
+    single = [_median_ms(lambda f=f: body.render(poses[f:f + 1], rig), repeats) for f in range(0, 42, 7)]
+    batch = _median_ms(lambda: body.render(poses[:16], rig), repeats) / 16
     lines = ["| what | ms per posture (5 cameras, 512x512) |", "| --- | --- |",
              f"| render, one posture per call (median over 6 frames) | {statistics.median(single):.0f} |",
              f"| render, 16 postures per call | {batch:.0f} |", ""]
-    sils = render(body, poses[:frames], rig)
+    sils = body.render(poses[:frames], rig)
     grids = [VoxelGrid.from_bounds(voxel_size=mm / 1000) for mm in voxels_mm]
     rigs = RigBatch.stack([rig] * frames)
     hulls = carve(sils, rigs, grids)  # frame-major: frame f, grid g at f * G + g
@@ -158,7 +163,7 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
     for objective in objectives:
         def targets(objective=objective):
             for f in range(frames):
-                if objective == "improved":
+                if objective_spec(objective).needs_silhouettes:
                     yield make_targets(per_frame[f], sils[f:f + 1], one, [0] * len(grids))
                 else:
                     yield make_targets(per_frame[f])
@@ -174,10 +179,16 @@ def bench_mesh(repeats: int = 3, frames: int = 12, voxels_mm=(45, 35, 25), objec
 def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
     """The mesh dummy's per-step distance kernels against the obvious versions they replace, float32, one call
     each on ``points`` points near its surface (the size of a three-row fit at 25 mm), in the same run."""
-    from torchcap.bodies.simple.distances import to_local_padded, to_local_rows_reference
+    from torchcap.bodies.frames import to_local_padded, to_local_rows_reference
+    from torchcap.bodies.mesh.distances import (
+        closest_on_faces,
+        face_sq_distance,
+        field_sq_distance_all,
+        nearest_field_segment,
+        point_triangle,
+        posed_face_sq_distance,
+    )
     from torchcap.bodies.mesh.model import MeshDummy
-    from torchcap.bodies.mesh.distances import (closest_on_faces, face_sq_distance, field_sq_distance_all,
-                                         nearest_field_segment, point_triangle, posed_face_sq_distance)
 
     body = MeshDummy()
     gen = torch.Generator().manual_seed(0)
@@ -231,7 +242,8 @@ def bench_kernels(repeats: int = 21, points: int = 20000) -> str:
          kinematics(body.forward)),
     ]
     lines = [f"{n} points, float32. The obvious versions: the reference point-triangle kernel (`point_triangle`); "
-             "autograd through the points moved into their frames; one gathered matrix per point (`to_local_rows_reference`); "
+             "autograd through the points moved into their frames; one gathered matrix per point "
+             "(`to_local_rows_reference`); "
              "`field_sq_distance_all` then `argmin`; autograd through the forward kinematics (ours runs the same "
              "operations, bit for bit, without building the graph).", "",
              "| kernel | obvious version (ms) | ours (ms) | ratio |", "| --- | --- | --- | --- |"]
@@ -252,8 +264,13 @@ def _pair_rows(pairs, repeats: int) -> list[str]:
 def _simple_kernels(repeats: int, points: int) -> str:
     """The simple dummy's per-step kernels against the obvious versions, float32, on ``points`` points around
     the segments of six postures (a six-rig batch at 35 mm holds about 12000)."""
-    from torchcap.bodies.simple.distances import (assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local,
-                                    surface_distance, to_local_padded)
+    from torchcap.bodies.frames import to_local_padded
+    from torchcap.bodies.simple.distances import (
+        assigned_sdf_rows,
+        assigned_sdf_rows_reference,
+        nearest_surface_local,
+        surface_distance,
+    )
     from torchcap.fitting import deterministic
     from torchcap.testing import random_poses
 
@@ -301,7 +318,8 @@ def write_report(sections: dict[str, str], path: Path) -> None:
 
     existing: dict[str, tuple[str, str]] = {}  # benchmark name: (title, text), in the file's order
     if path.is_file():
-        current, title = [], None
+        current: list[str] = []
+        title: str | None = None
         for line in path.read_text().splitlines() + ["## "]:
             if line.startswith("## "):
                 if title:
@@ -311,7 +329,8 @@ def write_report(sections: dict[str, str], path: Path) -> None:
                 current.append(line)
     for title, body in sections.items():
         existing[bench_name(title)] = (title, body)  # a benchmark already there keeps its place
-    text = ["# Benchmarks", "", "Generated by `torchcap bench all --out reports/bench.md`. Medians of repeated runs on a shared, "
+    text = ["# Benchmarks", "",
+            "Generated by `torchcap bench all --out reports/bench.md`. Medians of repeated runs on a shared, "
             "noisy machine; ratios are measured in the same run.", ""]
     for title, body in existing.values():
         text += [f"## {title}", "", body, ""]

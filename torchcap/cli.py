@@ -30,14 +30,13 @@ def _positive_size(text: str) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
+    from torchcap.bodies import make
     from torchcap.cameras import presets as rig_presets
-    from torchcap.bodies import make, motion, true_volume
     from torchcap.cameras.calibration import write_calibration
     from torchcap.io import frame_name, parse_frames, write_mask, write_poses
-    from torchcap.bodies.simple.silhouettes import render
 
     body = make(args.body)
-    poses = motion(args.motion, body)
+    poses = body.motion(args.motion)
     frame_ids = list(range(poses.shape[0]))
     sel = parse_frames(args.frames)
     if sel is not None:
@@ -61,7 +60,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     pixels = []
     for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
         t0 = time.perf_counter()
-        sil = render(body, poses[i:i + 8], rigs[i:i + 8])
+        sil = body.render(poses[i:i + 8], rigs[i:i + 8])
         seconds += time.perf_counter() - t0
         for k in range(sil.shape[0]):
             for c, name in enumerate(rigs[0].names):
@@ -69,7 +68,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                 write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
         pixels.append(sil.sum((2, 3)).to(torch.float64))
     total = time.perf_counter() - start
-    volume = true_volume(body, poses)
+    volume = body.true_volume(poses)
     pix = torch.cat(pixels)
     print(f"rendered {args.motion} ({args.body} body): {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
           f"at {args.size[0]}x{args.size[1]} into {out}")
@@ -80,21 +79,13 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
-    from torchcap.bodies import make, motion
+    from torchcap.bodies import make
 
     body = make(args.body)
-    poses = motion(args.motion, body)
+    poses = body.motion(args.motion)
     if not 0 <= args.frame < poses.shape[0]:
         raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
-    if args.body == "mesh":
-        import trimesh
-
-        mesh = trimesh.Trimesh(body.vertices(poses[args.frame:args.frame + 1])[0].numpy(), body.faces.numpy(),
-                               process=False)
-    else:
-        from torchcap.bodies.simple.meshes import posture_mesh
-
-        mesh = posture_mesh(body, poses[args.frame])
+    mesh = body.posed_mesh(poses[args.frame])
     mesh.export(args.out)
     print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles")
     return 0
@@ -204,11 +195,12 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from torchcap.bodies import make, parameter_names
     from torchcap.cameras import RigBatch
     from torchcap.carving.carve import carve
-    from torchcap.fitting import FitConfig, capture, make_targets
+    from torchcap.fitting import FitConfig, capture, make_targets, objective
     from torchcap.io import read_masks
 
     config = FitConfig(objective=args.objective)
     config.validate()
+    needs_silhouettes = objective(args.objective).needs_silhouettes
     grid, rig0, masks_dir, frames, rigs = _read_layout(args)
     body = make(args.body)
     out = Path(args.out)
@@ -220,9 +212,10 @@ def cmd_capture(args: argparse.Namespace) -> int:
             batch = RigBatch.stack([rig])
             hull = carve(masks, batch, [grid])[0]
             if hull.boundary_voxels == 0:
-                raise TorchcapError(f"frame {frame}: the carved hull is empty; nothing to fit (check masks and --bounds)")
+                raise TorchcapError(f"frame {frame}: the carved hull is empty; nothing to fit "
+                                    "(check masks and --bounds)")
             connected = not args.all_components
-            if args.objective == "improved":
+            if needs_silhouettes:
                 yield make_targets([hull], masks, batch, [0], connected=connected)
             else:
                 yield make_targets([hull], connected=connected)
@@ -244,13 +237,13 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
 
 def _add_capture(sub) -> None:
-    from torchcap.fitting import OBJECTIVES
+    from torchcap.fitting import objective_names
 
     p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
-    p.add_argument("--objective", choices=OBJECTIVES, default="paper")
+    p.add_argument("--objective", choices=objective_names(), default="paper")
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
     _add_body_argument(p)
@@ -294,19 +287,18 @@ def _add_bench(sub) -> None:
 # --- sweep and report -------------------------------------------------------------------------
 
 
-def _print_summary(table) -> None:
-    from torchcap.sweep import summary_table
+def _print_summary(table, body: str) -> None:
+    from torchcap.report.summary import error_column, summary_table
 
-    summary = summary_table(table)
+    summary = summary_table(table, body)
     if summary.empty:
         print("no results")
         return
     shown = summary[["motion", "rig", "voxel_mm", "objective", "frames", "mean", "std", "min", "max", "paper_mean",
-                     "volume_ratio", "iterations", "fit_ms"]].rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
+                     "volume_ratio", "iterations", "fit_ms"]]
+    shown = shown.rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
     shown["voxel_mm"] = shown["voxel_mm"].map(lambda v: f"{v:g}")
-    from torchcap.sweep import error_column
-
-    measure = error_column(table).replace("_mm", "").replace("_", " ")
+    measure = error_column(body).replace("_mm", "").replace("_", " ")
     print(f"{measure} (mm) per configuration; 'paper' is the published mean where the paper ran it")
     print(shown.to_string(index=False, float_format=lambda v: f"{v:.2f}", na_rep="-"))
 
@@ -332,7 +324,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"{args.out}; rerun the same command to resume", file=sys.stderr)
         return 130
     print(f"sweep done in {time.perf_counter() - start:.1f} s")
-    _print_summary(table)
+    _print_summary(table, config.body)
     if not args.no_report:
         t0 = time.perf_counter()
         path = write_report(args.out)
@@ -375,9 +367,10 @@ objective = ["paper", "improved"]
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Walk, P1+top, 50 mm, both objectives: a sweep and its report, compared with the paper's Table 1."""
-    from torchcap.report.paper import TABLE1
     from torchcap.report import write_report
-    from torchcap.sweep import load_config, run, summary_table
+    from torchcap.report.paper import TABLE1
+    from torchcap.report.summary import summary_table
+    from torchcap.sweep import load_config, run
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -386,11 +379,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
         "voxel_mm = [50]", f"voxel_mm = [50]\nframes = {json.dumps(args.frames)}"))
     start = time.perf_counter()
     table = run(load_config(config_path), out, progress=not args.quiet)
-    summary = summary_table(table)
+    summary = summary_table(table, "simple")
     paper = TABLE1[("walk", "P1+top", 50)]
-    print(f"walk, P1+top, 50 mm, {table['frame'].nunique()} frames: volume ratio mean {table['volume_ratio'].mean():.3f}")
+    print(f"walk, P1+top, 50 mm, {table['frame'].nunique()} frames: "
+          f"volume ratio mean {table['volume_ratio'].mean():.3f}")
     print(f"{'':28} {'mean':>7} {'std':>6} {'min':>6} {'max':>6}   posture error (mm)")
-    print(f"{'paper (Table 1, 42 frames)':28} {paper['mean']:7.2f} {paper['std']:6.2f} {paper['min']:6.2f} {paper['max']:6.2f}")
+    print(f"{'paper (Table 1, 42 frames)':28} {paper['mean']:7.2f} {paper['std']:6.2f} {paper['min']:6.2f} "
+          f"{paper['max']:6.2f}")
     for _, row in summary.iterrows():
         print(f"{'torchcap, ' + row['objective']:28} {row['mean']:7.2f} {row['std']:6.2f} {row['min']:6.2f} "
               f"{row['max']:6.2f}   ({row['fit_ms']:.0f} ms fit per frame)")
@@ -412,22 +407,27 @@ def _add_demo(sub) -> None:
 
 
 def _add_body_argument(p) -> None:
-    from torchcap.bodies import BODIES
+    from torchcap import bodies
 
-    p.add_argument("--body", choices=BODIES, default="simple",
+    p.add_argument("--body", choices=bodies.names(), default="simple",
                    help="the dummy: simple (14 segments, the paper's first model) or mesh (15 segments, a triangle "
                         "surface, section 4.4)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from torchcap.bodies.simple.motions import MOTIONS
+def _motion_help() -> str:
+    from torchcap import bodies
 
+    return "a built-in motion of the body: " + "; ".join(f"{name}: {', '.join(bodies.motion_names(name))}"
+                                                          for name in bodies.names())
+
+
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
                                      "render a dummy in a virtual studio, carve visual hulls, fit, report.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("render", help="render a built-in motion's silhouettes in a rig (masks, calibration, poses)")
-    p.add_argument("--motion", required=True, choices=list(MOTIONS))
+    p.add_argument("--motion", required=True, help=_motion_help())
     p.add_argument("--rig", required=True, help="preset names joined by '+', e.g. P1+top")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"))
@@ -436,7 +436,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("mesh", help="export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)")
-    p.add_argument("--motion", required=True, choices=list(MOTIONS))
+    p.add_argument("--motion", required=True, help=_motion_help())
     p.add_argument("--frame", type=int, default=0)
     p.add_argument("--out", required=True)
     _add_body_argument(p)

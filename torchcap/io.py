@@ -68,6 +68,8 @@ def parse_frames(spec: str | None) -> slice | None:
     except ValueError:
         raise TorchcapError(f"--frames must look like 0:10, 5 or 0:40:2, got {spec!r}") from None
     if len(parts) == 1:
+        if parts[0] is None:  # an empty spec
+            raise TorchcapError(f"--frames must look like 0:10, 5 or 0:40:2, got {spec!r}")
         return slice(parts[0], parts[0] + 1)
     if len(parts) > 3:
         raise TorchcapError(f"--frames must look like 0:10, 5 or 0:40:2, got {spec!r}")
@@ -128,14 +130,15 @@ def read_masks(masks_dir: str | Path, rig: Rig, frames: list[int]) -> tuple[torc
             path = masks_dir / name / f"{frame_name(frame)}.png"
             array, fmt = read_mask(path)
             if array.shape != (h, w):
-                raise TorchcapError(f"mask {path} is {array.shape[1]}x{array.shape[0]} but camera {name} is calibrated as {w}x{h}")
+                raise TorchcapError(f"mask {path} is {array.shape[1]}x{array.shape[0]} but camera {name} is "
+                                    f"calibrated as {w}x{h}")
             out[t, c, :h, :w] = torch.from_numpy(array)
             formats[fmt] += 1
     return out, formats
 
 
 def write_poses(poses: torch.Tensor, path: Path, frames: list[int] | None = None, body: str = "simple") -> None:
-    """Write ``(T, 32)`` postures as CSV: ``frame`` then the 32 parameters named in ``body``'s layout."""
+    """Write ``(T, P)`` postures as CSV: ``frame`` then the parameters named in ``body``'s layout."""
     from torchcap.bodies import parameter_names
 
     frame_ids = list(range(poses.shape[0])) if frames is None else frames
@@ -145,22 +148,24 @@ def write_poses(poses: torch.Tensor, path: Path, frames: list[int] | None = None
 
 
 def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], torch.Tensor]:
-    """Read a poses CSV written by :func:`write_poses`: frame numbers and ``(T, 32)``.
+    """Read a poses CSV written by :func:`write_poses`: frame numbers and ``(T, P)``.
 
-    ``body`` None accepts either dummy's layout (told apart by the column names).
+    ``body`` None accepts any registered body's layout (told apart by the column names).
     """
-    from torchcap.bodies import BODIES, parameter_names
+    from torchcap import bodies
+    from torchcap.bodies import parameter_names
 
     path = Path(path)
     if not path.is_file():
         raise TorchcapError(f"poses file {path} not found")
     table = pd.read_csv(path)
-    for name in BODIES if body is None else (body,):
+    for name in bodies.names() if body is None else (body,):
         expected = ["frame"] + parameter_names(name)
         if list(table.columns) == expected:
-            return table["frame"].astype(int).tolist(), torch.tensor(table[expected[1:]].to_numpy(), dtype=torch.float64)
-    raise TorchcapError(f"{path} must have the columns frame + the 32 posture parameters of the "
-                        f"{body or 'simple or mesh'} body")
+            return (table["frame"].astype(int).tolist(),
+                    torch.tensor(table[expected[1:]].to_numpy(), dtype=torch.float64))
+    raise TorchcapError(f"{path} must have the columns frame + the posture parameters of the "
+                        f"{body or ' or '.join(bodies.names())} body")
 
 
 def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:

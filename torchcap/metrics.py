@@ -10,14 +10,14 @@ line ``a + b t`` from the origin divided by ``|b|``, the integrand is
 ``|b| sqrt((t - t0)^2 + k^2)``, whose primitive is
 ``(s sqrt(s^2 + k^2) + k^2 asinh(s / k)) / 2``.
 
-Posture error of a frame: ``sum_i L_i d_i / sum_i L_i`` over the 14 segments, in mm.
+Posture error of a frame: ``sum_i L_i d_i / sum_i L_i`` over the segments, in mm.
 """
 
 from __future__ import annotations
 
 import torch
 
-from torchcap.bodies.simple.model import SimpleDummy
+from torchcap.bodies.base import Body
 
 
 def _primitive(s: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -42,14 +42,14 @@ def mean_axis_distance(s1: torch.Tensor, e1: torch.Tensor, s2: torch.Tensor, e2:
     return torch.where(moving, integral, a.norm(dim=-1))
 
 
-def part_errors(body: SimpleDummy, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
-    """Per-segment reconstruction errors ``(T, 14)`` in mm for postures ``(T, 32)``."""
+def part_errors(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+    """Per-segment reconstruction errors ``(T, J)`` in mm for postures ``(T, P)`` of any body."""
     a = body(true_poses.to(torch.float64))
     b = body(fitted_poses.to(torch.float64))
     return 1000.0 * mean_axis_distance(a.starts, a.ends, b.starts, b.ends)
 
 
-def posture_error(body: SimpleDummy, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+def posture_error(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
     """The paper's posture error ``(T,)`` in mm: segment errors weighted by segment length."""
     lengths = body.lengths.to(torch.float64)
     return (part_errors(body, true_poses, fitted_poses) * lengths).sum(-1) / lengths.sum()

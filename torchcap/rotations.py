@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import torch
 
-_AXES = {"x": 0, "y": 1, "z": 2}
-
 
 def axis_rotation(axis: str, angle: torch.Tensor) -> torch.Tensor:
     """Rotation by ``angle`` about a coordinate axis.
@@ -39,39 +37,42 @@ def axis_rotation(axis: str, angle: torch.Tensor) -> torch.Tensor:
 def rodrigues_to_matrix(rvec: torch.Tensor) -> torch.Tensor:
     """Rodrigues (axis-angle) vectors to rotation matrices, as OpenCV's ``Rodrigues``.
 
+    Kornia's :func:`~kornia.geometry.conversions.axis_angle_to_rotation_matrix`: Rodrigues' formula, and
+    its Taylor series near zero, so the derivative at the zero vector is the true one
+    (``d R / d r_k = [e_k]_x``; ``d R[0, 1] / d r_z = -1``) and values are exact to rounding everywhere.
+
     Args:
         rvec: ``(*, 3)``; direction is the axis, norm the angle in radians.
 
     Returns:
         ``(*, 3, 3)``.
+
+    >>> rodrigues_to_matrix(torch.tensor([0.0, 0.0, torch.pi / 2], dtype=torch.float64)).round().tolist()
+    [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     """
-    theta = rvec.norm(dim=-1, keepdim=True)  # (*, 1)
-    small = theta < 1e-12
-    axis = rvec / torch.where(small, torch.ones_like(theta), theta)
-    kx, ky, kz = axis.unbind(-1)
-    zero = torch.zeros_like(kx)
-    k = torch.stack([zero, -kz, ky, kz, zero, -kx, -ky, kx, zero], -1).reshape(*rvec.shape[:-1], 3, 3)
-    eye = torch.eye(3, dtype=rvec.dtype, device=rvec.device).expand_as(k)
-    s = torch.sin(theta)[..., None]
-    c = torch.cos(theta)[..., None]
-    return eye + s * k + (1 - c) * (k @ k)
+    import kornia.geometry.conversions as kc  # imported on use: it adds about 0.3 s to every start-up
+
+    return kc.axis_angle_to_rotation_matrix(rvec)
 
 
 def matrix_to_rodrigues(rotation: torch.Tensor) -> torch.Tensor:
     """Rotation matrices to Rodrigues vectors (inverse of :func:`rodrigues_to_matrix`).
 
-    Uses the quaternion route, which is stable at 0 and at pi.
+    Kornia's :func:`~kornia.geometry.conversions.rotation_matrix_to_axis_angle`, through the quaternion,
+    which is stable at 0 and at pi.
 
     Args:
         rotation: ``(*, 3, 3)`` proper rotations.
 
     Returns:
         ``(*, 3)`` with angle in [0, pi].
+
+    >>> matrix_to_rodrigues(axis_rotation("x", torch.tensor(0.5, dtype=torch.float64))).tolist()
+    [0.5, 0.0, 0.0]
     """
     import kornia.geometry.conversions as kc
 
-    quat = kc.rotation_matrix_to_quaternion(rotation.contiguous())  # (*, 4) as (w, x, y, z)
-    return kc.quaternion_to_axis_angle(quat)
+    return kc.rotation_matrix_to_axis_angle(rotation.contiguous())
 
 
 def is_rotation(matrix: torch.Tensor, atol: float = 1e-6) -> torch.Tensor:

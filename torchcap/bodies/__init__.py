@@ -1,68 +1,98 @@
-"""The two dummies by name: ``"simple"`` (:mod:`torchcap.bodies.simple.model`, the paper's first model, 14 segments)
-and ``"mesh"`` (:mod:`torchcap.bodies.mesh.model`, section 4.4's, 15 segments and a triangle surface).
+"""The bodies by name: ``"simple"`` (:mod:`torchcap.bodies.simple`, the paper's first model, 14 segments)
+and ``"mesh"`` (:mod:`torchcap.bodies.mesh`, section 4.4's, 15 segments and a triangle surface).
 
-Commands and sweeps name a body; everything that differs between the two (motions, segment and
-parameter names, true volume, the error measures reported) is looked up here.
+Every body implements :class:`torchcap.bodies.base.Body`; commands and sweep configs name one, and
+:func:`make` builds it. A new body is one module plus one :func:`register` call.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+from collections.abc import Callable
+from functools import cache
 
-import torch
-
+from torchcap.bodies.base import Body
 from torchcap.errors import TorchcapError
 
-BODIES = ("simple", "mesh")
+
+def _simple() -> Body:
+    from torchcap.bodies.simple.model import SimpleDummy
+
+    return SimpleDummy()
 
 
-def make(name: str):
-    """A new dummy by name."""
-    if name == "simple":
-        from torchcap.bodies.simple.model import SimpleDummy
-
-        return SimpleDummy()
-    if name == "mesh":
-        from torchcap.bodies.mesh.model import MeshDummy
-
-        return MeshDummy()
-    raise TorchcapError(f"unknown body {name!r}; choose from {', '.join(BODIES)}")
-
-
-def name_of(body) -> str:
+def _mesh() -> Body:
     from torchcap.bodies.mesh.model import MeshDummy
 
-    return "mesh" if isinstance(body, MeshDummy) else "simple"
+    return MeshDummy()
 
 
-def _motions_module(body_name: str):
-    if body_name == "mesh":
-        from torchcap.bodies.mesh import motions as mesh_motions
+_FACTORIES: dict[str, Callable[[], Body]] = {"simple": _simple, "mesh": _mesh}
 
-        return mesh_motions
-    from torchcap.bodies.simple import motions
 
-    return motions
+def register(name: str, factory: Callable[[], Body]) -> None:
+    """Make ``factory()`` the body called ``name`` (for commands, sweeps and :func:`make`)."""
+    if name in _FACTORIES:
+        raise TorchcapError(f"a body named {name!r} is already registered")
+    _FACTORIES[name] = factory
+    _shared.cache_clear()
+
+
+def unregister(name: str) -> None:
+    """Forget a body registered with :func:`register`."""
+    _FACTORIES.pop(name, None)
+    _shared.cache_clear()
+    _heading_and_length.cache_clear()
+
+
+def names() -> tuple[str, ...]:
+    """The registered bodies' names."""
+    return tuple(_FACTORIES)
+
+
+def make(name: str) -> Body:
+    """A new body by name; an unknown name is an error that lists the known ones."""
+    if name not in _FACTORIES:
+        raise TorchcapError(f"unknown body {name!r}; choose from {', '.join(_FACTORIES)}")
+    body = _FACTORIES[name]()
+    return check(body)
+
+
+def check(body) -> Body:
+    """``body`` itself if it implements :class:`Body`; otherwise an error naming the known bodies."""
+    if not isinstance(body, Body):
+        raise TorchcapError(f"{type(body).__name__} is not a torchcap body (torchcap.bodies.base.Body); "
+                            f"the known bodies are {', '.join(_FACTORIES)}")
+    return body
+
+
+@cache
+def _shared(name: str) -> Body:
+    """One instance per body name, for the questions below that do not change it."""
+    return make(name)
 
 
 def motion_names(body_name: str = "simple") -> tuple[str, ...]:
     """The built-in motions of a body."""
-    return tuple(_motions_module(body_name).MOTIONS)
+    return _shared(body_name).motion_names()
 
 
-def motion(name: str, body) -> torch.Tensor:
-    """A built-in motion of ``body``, ``(T, 32)`` in its layout."""
-    return _motions_module(name_of(body)).motion(name, body)
+def segment_names(body_name: str) -> tuple[str, ...]:
+    return tuple(_shared(body_name).segment_names)
 
 
-@lru_cache(maxsize=None)
+def parameter_names(body_name: str) -> list[str]:
+    return _shared(body_name).parameter_names()
+
+
+@cache
 def _heading_and_length(body_name: str, name: str) -> tuple[tuple[float, ...], int]:
-    poses = motion(name, make(body_name))
-    return tuple(poses[:, 3].tolist()), poses.shape[0]
+    body = _shared(body_name)
+    poses = body.motion(name)
+    return tuple(body.heading(poses).tolist()), poses.shape[0]
 
 
 def initial_heading(body_name: str, name: str, frame: int = 0) -> float:
-    """The subject's facing direction (rad) at ``frame`` of a built-in motion (parameter 3 of both layouts).
+    """The subject's facing direction (rad) at ``frame`` of a built-in motion (:meth:`Body.heading`).
 
     The one prior knowledge a capture may use (section 3.5): it starts the first frame's fit only.
     """
@@ -77,26 +107,5 @@ def motion_length(body_name: str, name: str) -> int:
     return _heading_and_length(body_name, name)[1]
 
 
-def segment_names(body_name: str) -> tuple[str, ...]:
-    if body_name == "mesh":
-        from torchcap.bodies.mesh.model import SEGMENT_NAMES
-    else:
-        from torchcap.bodies.simple.model import SEGMENT_NAMES
-    return tuple(SEGMENT_NAMES)
-
-
-def parameter_names(body_name: str) -> list[str]:
-    if body_name == "mesh":
-        from torchcap.bodies.mesh.model import parameter_names as names
-    else:
-        from torchcap.bodies.simple.model import parameter_names as names
-    return names()
-
-
-def true_volume(body, poses: torch.Tensor) -> torch.Tensor:
-    """``(T,)`` true volume (m^3) of postures: the simple dummy's union of solids, the mesh's enclosed volume."""
-    if name_of(body) == "mesh":
-        return body.volume(poses)
-    from torchcap.bodies.simple.volume import union_volume
-
-    return union_volume(body, poses)
+__all__ = ["Body", "register", "unregister", "names", "make", "check", "motion_names", "segment_names",
+           "parameter_names", "initial_heading", "motion_length"]

@@ -44,7 +44,8 @@ def _numbers(value, shape: tuple[int, ...], where: str) -> torch.Tensor:
     return tensor
 
 
-def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor,
+                                                       torch.Tensor, torch.Tensor]:
     where = f"{path}: [{key}]"
     if not isinstance(table, dict):
         raise TorchcapError(f"{where} is not a table")
@@ -103,9 +104,9 @@ def read_calibration(path: str | Path) -> Rig:
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise TorchcapError(f"{path}: camera names must be unique, repeated: {', '.join(sorted(dup))}")
-    stack = [torch.stack([c[i] for c in cams]) for i in range(1, 7)]
-    K, R, t, dist, sizes, rvec = stack
-    return Rig(names, K, R, t, dist, sizes, rvec)
+    _, K, R, t, dist, sizes, rvec = zip(*cams, strict=True)
+    return Rig(names, torch.stack(K), torch.stack(R), torch.stack(t), torch.stack(dist), torch.stack(sizes),
+               torch.stack(rvec))
 
 
 def _camera_order(key: str):

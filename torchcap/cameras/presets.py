@@ -27,7 +27,7 @@ import math
 
 import torch
 
-from torchcap.cameras import DTYPE, Rig, RigBatch, look_at_rotation, make_rig, project
+from torchcap.cameras import DTYPE, Rig, RigBatch, look_at_rotation, make_rig, perspective, project
 from torchcap.errors import TorchcapError
 
 #: (x0, y0, z0, x1, y1, z1) of the active volume, metres.
@@ -52,10 +52,11 @@ TOP_HEIGHT = 4.0
 def box_corners(bounds=STUDIO_BOUNDS) -> torch.Tensor:
     """``(8, 3)`` corners of an axis-aligned box ``(x0, y0, z0, x1, y1, z1)``."""
     lo, hi = bounds[:3], bounds[3:]
-    return torch.tensor(list(itertools.product(*zip(lo, hi))), dtype=DTYPE)
+    return torch.tensor(list(itertools.product(*zip(lo, hi, strict=True))), dtype=DTYPE)
 
 
-def fit_focal(centres: torch.Tensor, R: torch.Tensor, points: torch.Tensor, size=IMAGE_SIZE, margin=MARGIN_PX) -> torch.Tensor:
+def fit_focal(centres: torch.Tensor, R: torch.Tensor, points: torch.Tensor, size=IMAGE_SIZE,
+              margin=MARGIN_PX) -> torch.Tensor:
     """Largest focal length (pixels) per camera that keeps ``points`` inside the image.
 
     Args:
@@ -67,7 +68,7 @@ def fit_focal(centres: torch.Tensor, R: torch.Tensor, points: torch.Tensor, size
     cam = torch.einsum("cij,cnj->cni", R, points[None] - centres[:, None])  # (C, N, 3)
     if bool((cam[..., 2] <= 0).any()):
         raise ValueError("a point to fit lies behind a camera")
-    xy = (cam[..., :2] / cam[..., 2:]).abs().amax(1)  # (C, 2)
+    xy = perspective(cam).abs().amax(1)  # (C, 2)
     half = torch.tensor([(size[0] - 1) / 2 - margin, (size[1] - 1) / 2 - margin], dtype=DTYPE)
     return (half / xy).amin(-1)
 
@@ -114,7 +115,7 @@ def ort_rigs(subjects: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
     focal = _ort_focal(subjects, size)
     centres, targets, ups = _ort_geometry(subjects)
     names = [f"ORT_{i}" for i in range(4)]
-    return [make_rig(names, c, tg, u, [focal] * 4, size) for c, tg, u in zip(centres, targets, ups)]
+    return [make_rig(names, c, tg, u, [focal] * 4, size) for c, tg, u in zip(centres, targets, ups, strict=True)]
 
 
 PRESETS = ("P1", "P2", "P3", "ORT", "TRI", "top")
@@ -130,7 +131,8 @@ def preset_parts(spec: str) -> list[str]:
     parts = [p.strip() for p in spec.split("+")]
     for p in parts:
         if p not in PRESETS:
-            raise TorchcapError(f"unknown rig preset {p!r} in {spec!r}; presets are {', '.join(PRESETS)} (combine with '+')")
+            raise TorchcapError(f"unknown rig preset {p!r} in {spec!r}; presets are {', '.join(PRESETS)} "
+                                "(combine with '+')")
     if len(set(parts)) != len(parts):
         raise TorchcapError(f"rig {spec!r} names a preset twice")
     return parts
@@ -155,6 +157,7 @@ def preset_rigs(spec: str, poses: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
     for rig in fixed:
         still = rig if still is None else still + rig
     if moving is None:
+        assert still is not None  # preset_parts gives at least one part
         return [still] * frames
     return [m if still is None else m + still for m in moving]
 

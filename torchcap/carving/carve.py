@@ -16,8 +16,10 @@ offset ``(dx, dy, dz)``.
 
 Two implementations
 -------------------
-:func:`carve_reference` classifies every lattice vertex, camera by camera, in
-plain numpy: slow and obvious, kept for the tests.
+:func:`carve_reference` classifies every lattice vertex, camera by camera,
+through :func:`torchcap.cameras.project` and :func:`~torchcap.cameras.nearest_pixel`:
+slow and obvious, for the benchmarks and diagnostics (the tests hold an
+independent numpy copy of the rule as their own reference).
 
 :func:`carve` reaches the same sets coarse to fine. A cell (a block of voxels
 of side 2^k) is tested against each camera with a conservative bound: its 8
@@ -40,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from torchcap.cameras import DTYPE, Rig, RigBatch, distort
+from torchcap.cameras import DTYPE, Rig, RigBatch, nearest_pixel, project, project_coordinates, to_camera
 from torchcap.carving.grid import VoxelGrid
 
 CORNERS = torch.tensor([[dx, dy, dz] for dz in (0, 1) for dy in (0, 1) for dx in (0, 1)], dtype=torch.long)  # (8, 3)
@@ -104,7 +106,7 @@ class Hull:
     def inner_mask(self) -> torch.Tensor:
         """Dense ``(X, Y, Z)`` boolean mask of inner voxels (for tests and small grids)."""
         mask = torch.zeros(self.grid.shape, dtype=torch.bool)
-        for lo, size in zip(self.inner_lo.tolist(), self.inner_block_sizes().tolist()):
+        for lo, size in zip(self.inner_lo.tolist(), self.inner_block_sizes().tolist(), strict=True):
             mask[lo[0]:lo[0] + size[0], lo[1]:lo[1] + size[1], lo[2]:lo[2] + size[2]] = True
         return mask
 
@@ -138,7 +140,7 @@ class Hull:
         vol.index_add_(0, inner[ok], self.inner_block_sizes()[ok].prod(-1).to(DTYPE))
         return vol * s3
 
-    def connected(self, seed: tuple[float, float, float] | None = None) -> "Hull":
+    def connected(self, seed: tuple[float, float, float] | None = None) -> Hull:
         """The hull restricted to one connected component, as the paper's tracker finds it.
 
         Args:
@@ -298,9 +300,9 @@ def boundary_mesh(hull: Hull):
             if (side == 1) != outward_positive:
                 verts = verts.flip(1)
             quads.append(verts)
-    quads = torch.cat(quads) if quads else torch.zeros(0, 4, 3, dtype=torch.long)
-    points = hull.grid.vertices(quads.reshape(-1, 3)).numpy()
-    n = quads.shape[0]
+    quad_vertices = torch.cat(quads) if quads else torch.zeros(0, 4, 3, dtype=torch.long)  # (F, 4, 3)
+    points = hull.grid.vertices(quad_vertices.reshape(-1, 3)).numpy()
+    n = quad_vertices.shape[0]
     base = np.arange(n)[:, None] * 4
     faces = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
     mesh = trimesh.Trimesh(points, faces, process=True)
@@ -310,28 +312,16 @@ def boundary_mesh(hull: Hull):
 # --- reference ----------------------------------------------------------------------------
 
 
-def _reference_internal(points: np.ndarray, masks: np.ndarray, rig: Rig) -> np.ndarray:
-    """Internal flags ``(N,)`` of world points ``(N, 3)``: one camera at a time, in numpy."""
-    internal = np.ones(len(points), dtype=bool)
+def reference_internal(points: torch.Tensor, masks: torch.Tensor, rig: Rig) -> torch.Tensor:
+    """Internal flags ``(N,)`` of world points ``(N, 3)`` seen by ``rig`` with silhouettes ``(C, H, W)``, one
+    camera at a time (the rule of the module docstring, spelled out)."""
+    internal = torch.ones(len(points), dtype=torch.bool)
     for c in range(len(rig)):
-        R, t, K = rig.R[c].numpy(), rig.t[c].numpy(), rig.K[c].numpy()
-        k1, k2, p1, p2, k3 = rig.dist[c].tolist()
+        uv, depth = project(points[None], rig[c].batch())  # (1, 1, N, 2), (1, 1, N)
+        i, j = nearest_pixel(uv[0, 0]).unbind(-1)
         w, h = (int(s) for s in rig.sizes[c])
-        cam = points @ R.T + t
-        z = cam[:, 2]
-        front = z > 0
-        zs = np.where(front, z, 1.0)
-        x, y = cam[:, 0] / zs, cam[:, 1] / zs
-        r2 = x * x + y * y
-        radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        u = K[0, 0] * xd + K[0, 1] * yd + K[0, 2]
-        v = K[1, 1] * yd + K[1, 2]
-        i = np.floor(np.clip(u, -1e9, 1e9) + 0.5).astype(np.int64)
-        j = np.floor(np.clip(v, -1e9, 1e9) + 0.5).astype(np.int64)
-        on_image = front & (i >= 0) & (i < w) & (j >= 0) & (j < h)
-        hit = np.zeros(len(points), dtype=bool)
+        on_image = (depth[0, 0] > 0) & (i >= 0) & (i < w) & (j >= 0) & (j < h)
+        hit = torch.zeros(len(points), dtype=torch.bool)
         hit[on_image] = masks[c][j[on_image], i[on_image]]
         internal &= hit
     return internal
@@ -340,10 +330,8 @@ def _reference_internal(points: np.ndarray, masks: np.ndarray, rig: Rig) -> np.n
 def reference_vertices(masks: torch.Tensor, rig: Rig, grid: VoxelGrid) -> torch.Tensor:
     """Dense internal flags ``(X+1, Y+1, Z+1)`` of every lattice vertex (slow reference)."""
     nx, ny, nz = (n + 1 for n in grid.shape)
-    ii, jj, kk = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
-    idx = np.stack([ii, jj, kk], -1).reshape(-1, 3)
-    points = np.asarray(grid.origin) + grid.voxel_size * idx.astype(np.float64)
-    return torch.from_numpy(_reference_internal(points, masks.numpy(), rig).reshape(nx, ny, nz))
+    points = grid.vertices(torch.cartesian_prod(torch.arange(nx), torch.arange(ny), torch.arange(nz)))  # (N, 3)
+    return reference_internal(points, masks.to(torch.bool), rig).reshape(nx, ny, nz)
 
 
 def carve_reference(masks: torch.Tensor, rig: Rig, grid: VoxelGrid) -> Hull:
@@ -378,23 +366,18 @@ class _Views:
     """Per-view camera tensors and cropped silhouettes, flattened for gathers.
 
     Each (view, camera) silhouette is kept only over the bounding box of its set
-    pixels (``crop_lo`` .. ``crop_lo + crop_size``); outside it every pixel is clear.
+    pixels within the camera's own image (``crop_lo`` .. ``crop_lo + crop_size``);
+    outside it every pixel is clear, so a pixel in the crop is on the image.
     """
 
-    R: torch.Tensor  # (V, C, 3, 3)
-    t: torch.Tensor  # (V, C, 3)
-    K: torch.Tensor  # (V, C, 3, 3)
-    dist: torch.Tensor  # (V, C, 5)
-    w: torch.Tensor  # (V, C) long
-    h: torch.Tensor  # (V, C) long
-    present: torch.Tensor  # (V, C) bool
+    rigs: RigBatch  # the V views' cameras (without names)
     crop_lo: torch.Tensor  # (V, C, 2) long: first column i and row j of the crop
     crop_size: torch.Tensor  # (V, C, 2) long: crop width and height (0 for empty silhouettes)
     masks: torch.Tensor  # (V * C * Hc * Wc,) bool
     sat: torch.Tensor  # (V * C * (Hc+1) * (Wc+1),) int32
     Hc: int
     Wc: int
-    distorted: bool
+    distorted: bool  # some camera has lens distortion: cell bounds go through distort_bounds
 
 
 def summed_area_table(masks: torch.Tensor) -> torch.Tensor:
@@ -404,9 +387,11 @@ def summed_area_table(masks: torch.Tensor) -> torch.Tensor:
 
 
 def _prepare(masks: torch.Tensor, rigs: RigBatch) -> _Views:
-    v, c = masks.shape[:2]
-    rows, cols = masks.any(-1), masks.any(-2)  # (V, C, H), (V, C, W)
-    nonempty = rows.any(-1)
+    v, c, h, w = masks.shape
+    sizes = rigs.sizes  # (V, C, 2); pixels beyond a camera's own image are padding
+    rows = masks.any(-1) & (torch.arange(h) < sizes[..., 1, None])  # (V, C, H)
+    cols = masks.any(-2) & (torch.arange(w) < sizes[..., 0, None])  # (V, C, W)
+    nonempty = rows.any(-1) & cols.any(-1)
 
     def extent(flags):
         n = flags.shape[-1]
@@ -423,9 +408,9 @@ def _prepare(masks: torch.Tensor, rigs: RigBatch) -> _Views:
             if nonempty[a, b]:
                 y, x, hh, ww = int(j0[a, b]), int(i0[a, b]), int(hgt[a, b]), int(wid[a, b])
                 crops[a, b, :hh, :ww] = masks[a, b, y:y + hh, x:x + ww]
-    return _Views(rigs.R, rigs.t, rigs.K, rigs.dist, rigs.sizes[..., 0], rigs.sizes[..., 1], rigs.camera_mask,
-                  torch.stack([i0, j0], -1), torch.stack([wid, hgt], -1), crops.reshape(-1),
-                  summed_area_table(crops).reshape(-1).contiguous(), hc, wc, bool((rigs.dist != 0).any()))
+    cameras = RigBatch(rigs.K, rigs.R, rigs.t, rigs.dist, rigs.sizes, rigs.camera_mask)
+    return _Views(cameras, torch.stack([i0, j0], -1), torch.stack([wid, hgt], -1), crops.reshape(-1),
+                  summed_area_table(crops).reshape(-1).contiguous(), hc, wc, rigs.has_distortion)
 
 
 def _interval_mul(a0, a1, b0, b1):
@@ -463,7 +448,7 @@ def distort_bounds(x0, x1, y0, y1, dist):
 
 def _rect_sum(views: _Views, view: torch.Tensor, i0, i1, j0, j1) -> torch.Tensor:
     """Set pixels in the inclusive rectangle ``[i0, i1] x [j0, j1]`` of each (view, camera): ``(M, C)``."""
-    c = views.R.shape[1]
+    c = views.rigs.n_cameras
     lo, size = views.crop_lo[view], views.crop_size[view]  # (M, C, 2)
     a0 = torch.maximum(i0 - lo[..., 0], torch.zeros_like(i0))
     a1 = torch.minimum(i1 - lo[..., 0], size[..., 0] - 1)
@@ -482,7 +467,8 @@ def _rect_sum(views: _Views, view: torch.Tensor, i0, i1, j0, j1) -> torch.Tensor
     return torch.where(empty, torch.zeros_like(total), total)
 
 
-def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor, hi_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor,
+                   hi_world: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Conservative test of axis-aligned boxes against every camera of their view.
 
     Args:
@@ -493,33 +479,32 @@ def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor, hi
         external. Neither means undecided.
     """
     corners = torch.where(CORNERS.bool()[None], hi_world[:, None], lo_world[:, None])  # (M, 8, 3)
-    R, t = views.R[view], views.t[view]  # (M, C, 3, 3), (M, C, 3)
-    cam = torch.einsum("mcij,mpj->mcpi", R, corners) + t[:, :, None]  # (M, C, 8, 3)
+    cameras = views.rigs.index(view)  # (M, C) the cameras of each box's view
+    cam = to_camera(corners, cameras)  # (M, C, 8, 3)
     depth = cam[..., 2]
     front = depth.amin(-1) > _EPS_DEPTH
     behind = depth.amax(-1) < -_EPS_DEPTH
-    safe = torch.where(depth > _EPS_DEPTH, depth, torch.ones_like(depth))
-    x, y = cam[..., 0] / safe, cam[..., 1] / safe
+    safe = torch.where(depth > _EPS_DEPTH, depth, torch.ones_like(depth))  # boxes not wholly in front: not read
+    x, y = cam[..., 0] / safe, cam[..., 1] / safe  # the pinhole image of a box in front is within its corners'
     x0, x1, y0, y1 = x.amin(-1), x.amax(-1), y.amin(-1), y.amax(-1)
     if views.distorted:
-        x0, x1, y0, y1 = distort_bounds(x0, x1, y0, y1, views.dist[view])
-    K = views.K[view]
+        x0, x1, y0, y1 = distort_bounds(x0, x1, y0, y1, cameras.dist)
+    K = cameras.K
     fx, skew, cx, fy, cy = K[..., 0, 0], K[..., 0, 1], K[..., 0, 2], K[..., 1, 1], K[..., 1, 2]
     s0, s1 = _interval_mul(skew, skew, y0, y1)
     u0, u1 = fx * x0 + s0 + cx, fx * x1 + s1 + cx
     v0, v1 = fy * y0 + cy, fy * y1 + cy
 
-    def pix(value, pad):
-        return torch.floor((value + pad).clamp(-1e9, 1e9) + 0.5).to(torch.long)
-
-    i0, i1, j0, j1 = pix(u0, -_EPS_PX), pix(u1, _EPS_PX), pix(v0, -_EPS_PX), pix(v1, _EPS_PX)
-    w, h = views.w[view], views.h[view]
+    # the nearest pixels of every point of the box, widened against rounding
+    i0, i1 = nearest_pixel(u0 - _EPS_PX), nearest_pixel(u1 + _EPS_PX)
+    j0, j1 = nearest_pixel(v0 - _EPS_PX), nearest_pixel(v1 + _EPS_PX)
+    w, h = cameras.sizes[..., 0], cameras.sizes[..., 1]
     ci0, ci1, cj0, cj1 = i0.clamp_min(0), torch.minimum(i1, w - 1), j0.clamp_min(0), torch.minimum(j1, h - 1)
     empty = (ci0 > ci1) | (cj0 > cj1)
     count = torch.where(empty, torch.zeros_like(ci0), _rect_sum(views, view, ci0, ci1, cj0, cj1))
     area = (ci1 - ci0 + 1) * (cj1 - cj0 + 1)
     full = (i0 >= 0) & (i1 <= w - 1) & (j0 >= 0) & (j1 <= h - 1)
-    present = views.present[view]
+    present = cameras.camera_mask
     all_pass = (front & full & (count == area)) | ~present
     all_fail = present & (behind | (front & (empty | (count == 0))))
     return all_pass.all(-1), all_fail.any(-1)
@@ -527,28 +512,18 @@ def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor, hi
 
 def internal_points(views: _Views, view: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Exact internal flags ``(M, P)`` of points ``(M, P, 3)``, each row in view ``view[m]``."""
-    R, t, K = views.R[view], views.t[view], views.K[view]
-    cam = torch.einsum("mcij,mpj->mcpi", R, points) + t[:, :, None]  # (M, C, P, 3)
-    depth = cam[..., 2]
+    cameras = views.rigs.index(view)  # (M, C) the cameras of each row's view
+    u, v, depth = project_coordinates(points, cameras)  # (M, C, P) each
     front = depth > 0
-    safe = torch.where(front, depth, torch.ones_like(depth))
-    xy = cam[..., :2] / safe[..., None]
-    if views.distorted:
-        xy = distort(xy, views.dist[view])
-    u = K[..., 0, 0, None] * xy[..., 0] + K[..., 0, 1, None] * xy[..., 1] + K[..., 0, 2, None]
-    v = K[..., 1, 1, None] * xy[..., 1] + K[..., 1, 2, None]
-    i = torch.floor(u.clamp(-1e9, 1e9) + 0.5).to(torch.long)
-    j = torch.floor(v.clamp(-1e9, 1e9) + 0.5).to(torch.long)
-    w, h = views.w[view][..., None], views.h[view][..., None]
+    i, j = nearest_pixel(u), nearest_pixel(v)
     lo, size = views.crop_lo[view][..., None, :], views.crop_size[view][..., None, :]  # (M, C, 1, 2)
     ci, cj = i - lo[..., 0], j - lo[..., 1]
-    on = front & (i >= 0) & (i < w) & (j >= 0) & (j < h)
-    on = on & (ci >= 0) & (ci < size[..., 0]) & (cj >= 0) & (cj < size[..., 1])
-    c = views.R.shape[1]
+    on = front & (ci >= 0) & (ci < size[..., 0]) & (cj >= 0) & (cj < size[..., 1])  # the crop lies on the image
+    c = views.rigs.n_cameras
     base = (view[:, None] * c + torch.arange(c)[None])[..., None] * (views.Hc * views.Wc)
     flat = base + cj.clamp(0, views.Hc - 1) * views.Wc + ci.clamp(0, views.Wc - 1)
     hit = on & views.masks[flat]
-    hit = hit | ~views.present[view][..., None]
+    hit = hit | ~cameras.camera_mask[..., None]
     return hit.all(1)
 
 

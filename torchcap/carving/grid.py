@@ -16,8 +16,8 @@ from dataclasses import dataclass
 import torch
 
 from torchcap.cameras import DTYPE
-from torchcap.errors import TorchcapError
 from torchcap.cameras.presets import STUDIO_BOUNDS
+from torchcap.errors import TorchcapError
 
 #: Bytes the carver may hold per boundary-layer voxel (indices, codes, intermediates).
 BYTES_PER_BOUNDARY_VOXEL = 256
@@ -42,7 +42,7 @@ class VoxelGrid:
     shape: tuple[int, int, int]
 
     @staticmethod
-    def from_bounds(bounds=STUDIO_BOUNDS, voxel_size: float = 0.02) -> "VoxelGrid":
+    def from_bounds(bounds=STUDIO_BOUNDS, voxel_size: float = 0.02) -> VoxelGrid:
         """A grid covering ``bounds`` with voxels of ``voxel_size`` metres.
 
         Raises:
@@ -52,18 +52,18 @@ class VoxelGrid:
         if len(bounds) != 6 or not all(math.isfinite(float(b)) for b in bounds):
             raise TorchcapError(f"bounds must be six finite numbers x0 y0 z0 x1 y1 z1, got {bounds}")
         lo, hi = [float(b) for b in bounds[:3]], [float(b) for b in bounds[3:]]
-        if any(h <= l for l, h in zip(lo, hi)):
+        if any(high <= low for low, high in zip(lo, hi)):
             raise TorchcapError(f"bounds are inverted or empty: lower {lo} must be below upper {hi} on every axis")
         if not math.isfinite(voxel_size) or voxel_size <= 0:
             raise TorchcapError(f"voxel size must be a positive number of metres, got {voxel_size}")
-        shape = tuple(max(1, math.ceil((h - l) / voxel_size - 1e-9)) for l, h in zip(lo, hi))
+        shape = tuple(max(1, math.ceil((high - low) / voxel_size - 1e-9)) for low, high in zip(lo, hi))
         grid = VoxelGrid(tuple(lo), float(voxel_size), shape)  # type: ignore[arg-type]
         need = grid.worst_case_bytes()
         have = machine_memory_bytes()
         if need > have // 2:
             raise TorchcapError(
-                f"a {voxel_size * 1000:g} mm voxel over these bounds ({shape[0]} x {shape[1]} x {shape[2]} voxels) could "
-                f"need {need / 2**30:.1f} GiB for the hull's boundary, more than half of this machine's "
+                f"a {voxel_size * 1000:g} mm voxel over these bounds ({shape[0]} x {shape[1]} x {shape[2]} voxels) "
+                f"could need {need / 2**30:.1f} GiB for the hull's boundary, more than half of this machine's "
                 f"{have / 2**30:.0f} GiB; use larger voxels or smaller bounds")
         return grid
 
@@ -71,10 +71,6 @@ class VoxelGrid:
         """Memory the fast carver may need: its boundary layer is at most the grid's own surface."""
         x, y, z = self.shape
         return 2 * (x * y + y * z + x * z) * BYTES_PER_BOUNDARY_VOXEL
-
-    @property
-    def n_voxels(self) -> int:
-        return self.shape[0] * self.shape[1] * self.shape[2]
 
     def origin_tensor(self) -> torch.Tensor:
         return torch.tensor(self.origin, dtype=DTYPE)

@@ -11,7 +11,7 @@ from __future__ import annotations
 STATS = ("mean", "std", "variance", "min", "max")
 
 
-def _table(columns: dict, rows: dict) -> dict:
+def _table(columns: list[tuple[str, str, int]], rows: dict) -> dict:
     return {key: {stat: rows[stat][i] for stat in STATS} for i, key in enumerate(columns)}
 
 
@@ -75,17 +75,17 @@ ARRANGEMENTS = (
 )
 
 
+#: The paper's experiments by the body it ran them with (a body the paper did not have has none).
+PUBLISHED = {"simple": {**TABLE1, **TABLE3}, "mesh": MESH_TABLES}
+
+
 def published(motion: str, rig: str, voxel_mm: float, body: str = "simple") -> dict | None:
     """The paper's statistics for a configuration, or None when the paper has no such experiment.
 
     For the simple dummy they are posture errors (Tables 1 and 3), for the mesh dummy vertex errors (Tables 4-7).
     """
     key = (motion, rig, int(voxel_mm)) if float(voxel_mm).is_integer() else None
-    if body == "mesh":
-        return MESH_TABLES.get(key)
-    if body != "simple":
-        return None
-    return TABLE1.get(key) or TABLE3.get(key)
+    return PUBLISHED.get(body, {}).get(key)
 
 
 def published_parts(motion: str, rig: str, voxel_mm: float, body: str = "simple") -> dict | None:

@@ -57,12 +57,13 @@ def point_triangle(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.T
         t = (((p - u) * e).sum(-1) / torch.where(ee > 1e-30, ee, torch.ones_like(ee))).clamp(0.0, 1.0)
         q = u + t[..., None] * e
         d = ((p - q) ** 2).sum(-1)
-        if best_q is None:
+        if best_q is None or best_d is None:  # the first edge (the two are set together)
             best_q, best_d = q, d
         else:
             closer = d < best_d
             best_q = torch.where(closer[..., None], q, best_q)
             best_d = torch.where(closer, d, best_d)
+    assert best_q is not None  # set by the first of the three edges
     q = torch.where(inside[..., None], q_plane, best_q)
     return ((p - q) ** 2).sum(-1), q
 
@@ -136,7 +137,7 @@ class PatchFields:
         return self.__dict__["_node_face"]
 
     @classmethod
-    def from_tensors(cls, t: dict) -> "PatchFields":
+    def from_tensors(cls, t: dict) -> PatchFields:
         return cls(t["origin"], t["shape"], float(t["spacing"]), t["offset"], t["sq"], t["cand_start"], t["cand"],
                    t["cand_dist"], t["face_segments"])
 

@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from torchcap.bodies.base import Body
 from torchcap.rotations import axis_rotation
 
 N_PARAMS = 32
@@ -73,14 +74,18 @@ SEGMENTS: tuple[MeshSegment, ...] = (
     MeshSegment("pelvis", -1, (0.0, 0.0, 0.95), (0.0, 0.0, 1.02), "zyx", ((-_H, _H), (-0.6, 0.6), (-0.5, 0.5))),
     MeshSegment("trunk", 0, (0.0, 0.0, 1.02), (0.0, 0.0, 1.46), "yxz", ((-0.5, 1.6), (-0.6, 0.6), (-0.8, 0.8))),
     MeshSegment("head", 1, (0.0, 0.0, 1.46), (0.0, 0.0, 1.80), "yxz", ((-0.6, 0.8), (-0.5, 0.5), (-1.2, 1.2))),
-    MeshSegment("right upper arm", 1, (0.0, -0.20, 1.42), (0.0, -0.21, 1.12), "yxz", ((-3.0, 1.0), (-2.8, 0.1), (-1.5, 1.5))),
-    MeshSegment("left upper arm", 1, (0.0, 0.20, 1.42), (0.0, 0.21, 1.12), "yxz", ((-3.0, 1.0), (-0.1, 2.8), (-1.5, 1.5))),
+    MeshSegment("right upper arm", 1, (0.0, -0.20, 1.42), (0.0, -0.21, 1.12), "yxz",
+                ((-3.0, 1.0), (-2.8, 0.1), (-1.5, 1.5))),
+    MeshSegment("left upper arm", 1, (0.0, 0.20, 1.42), (0.0, 0.21, 1.12), "yxz",
+                ((-3.0, 1.0), (-0.1, 2.8), (-1.5, 1.5))),
     MeshSegment("right forearm", 3, (0.0, -0.21, 1.12), (0.0, -0.21, 0.87), "yz", ((-2.6, 0.0), (-1.5, 1.5))),
     MeshSegment("left forearm", 4, (0.0, 0.21, 1.12), (0.0, 0.21, 0.87), "yz", ((-2.6, 0.0), (-1.5, 1.5))),
     MeshSegment("right hand", 5, (0.0, -0.21, 0.87), (0.0, -0.21, 0.70), "", ()),
     MeshSegment("left hand", 6, (0.0, 0.21, 0.87), (0.0, 0.21, 0.70), "", ()),
-    MeshSegment("right thigh", 0, (0.0, -0.095, 0.92), (0.0, -0.095, 0.50), "yxz", ((-2.2, 0.6), (-0.8, 0.3), (-0.8, 0.8))),
-    MeshSegment("left thigh", 0, (0.0, 0.095, 0.92), (0.0, 0.095, 0.50), "yxz", ((-2.2, 0.6), (-0.3, 0.8), (-0.8, 0.8))),
+    MeshSegment("right thigh", 0, (0.0, -0.095, 0.92), (0.0, -0.095, 0.50), "yxz",
+                ((-2.2, 0.6), (-0.8, 0.3), (-0.8, 0.8))),
+    MeshSegment("left thigh", 0, (0.0, 0.095, 0.92), (0.0, 0.095, 0.50), "yxz",
+                ((-2.2, 0.6), (-0.3, 0.8), (-0.8, 0.8))),
     MeshSegment("right shank", 9, (0.0, -0.095, 0.50), (0.0, -0.095, 0.085), "y", ((0.0, 2.5),)),
     MeshSegment("left shank", 10, (0.0, 0.095, 0.50), (0.0, 0.095, 0.085), "y", ((0.0, 2.5),)),
     MeshSegment("right foot", 11, (0.0, -0.095, 0.085), (0.20, -0.095, 0.02), "y", ((-0.6, 0.6),)),
@@ -161,7 +166,8 @@ class MeshSkeleton:
 
     @property
     def frames(self) -> torch.Tensor:
-        """``(B, 15, 3, 3)`` segment frames: local coordinates ``R^T (x - joint)`` are rest position minus rest joint."""
+        """``(B, 15, 3, 3)`` segment frames: local coordinates ``R^T (x - joint)`` are rest position minus rest
+        joint."""
         return self.rotations
 
 
@@ -254,10 +260,22 @@ class _Kinematics(torch.autograd.Function):
         return g_poses, None, None
 
 
-class MeshDummy:
+#: A capture's first frame is also fitted from the standing posture with both elbows (parameters 18 and 20)
+#: flexed by this angle: from straight arms the forearms can fold two ways (the upper arm's twist turns the
+#: elbow's plane).
+FIRST_ELBOWS, FIRST_ELBOW_FLEX = (18, 20), -1.2
+
+
+class MeshDummy(Body):
     """The 15-segment mesh dummy, 1.80 m tall; ``dummy(poses (B, 32))`` gives :class:`MeshSkeleton`."""
 
-    names = SEGMENT_NAMES
+    name = "mesh"
+    segment_names = SEGMENT_NAMES
+    error_columns = ("posture_error_mm", "vertex_error_mm")
+    error_column = "vertex_error_mm"
+    error_description = ("Errors are the paper's vertex error for this body (section 4.4: the mean distance between "
+                         "corresponding vertices of the true and recovered meshes), in mm; the posture error over its "
+                         "segment axes (section 4.2) is given beside it. ")
 
     def __init__(self) -> None:
         self.rest_joints = torch.tensor([s.joint for s in SEGMENTS], dtype=DTYPE)  # (15, 3)
@@ -271,6 +289,9 @@ class MeshDummy:
         self.lengths = (self.rest_ends - self.rest_joints).norm(dim=-1)  # (15,)
 
     # --- postures -------------------------------------------------------------------------
+    def parameter_names(self) -> list[str]:
+        return parameter_names()
+
     def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0) -> torch.Tensor:
         """The rest posture ``(32,)``: upright, arms hanging, feet flat on the floor."""
         pose = torch.zeros(N_PARAMS, dtype=DTYPE)
@@ -278,15 +299,7 @@ class MeshDummy:
         pose[3] = heading
         return pose
 
-    def clamp(self, poses: torch.Tensor) -> torch.Tensor:
-        """Project ``(B, 32)`` postures onto the joint limits."""
-        lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
-        return torch.maximum(torch.minimum(poses, hi), lo)
-
     # --- kinematics ------------------------------------------------------------------------
-    def __call__(self, poses: torch.Tensor) -> MeshSkeleton:
-        return self.forward(poses)
-
     def forward(self, poses: torch.Tensor) -> MeshSkeleton:
         """Batched forward kinematics of ``(B, 32)`` postures.
 
@@ -347,10 +360,11 @@ class MeshDummy:
         import inspect
 
         from torchcap import cache
-
         from torchcap.bodies.mesh import distances as mesh_distances
 
-        key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)), inspect.getsource(mesh_distances),
+        # getmodule cannot be None here: MeshDummy's module is this one, loaded
+        key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)),  # type: ignore[arg-type]
+                       inspect.getsource(mesh_distances),
                        hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING)])
         return cache.tensors("mesh-dummy", key, self._build_geometry)
 
@@ -413,7 +427,8 @@ class MeshDummy:
         """The per-segment patch lattices (:class:`torchcap.bodies.mesh.distances.PatchFields`)."""
         from torchcap.bodies.mesh.distances import PatchFields
 
-        return PatchFields.from_tensors({k[len("fields."):]: v for k, v in self.geometry.items() if k.startswith("fields.")})
+        return PatchFields.from_tensors({k[len("fields."):]: v for k, v in self.geometry.items()
+                                         if k.startswith("fields.")})
 
     @cached_property
     def patch_triangles(self) -> torch.Tensor:
@@ -424,7 +439,8 @@ class MeshDummy:
 
     @cached_property
     def patch_table(self) -> torch.Tensor:
-        """``(15, F)`` :func:`torchcap.bodies.mesh.distances.face_table` of :attr:`patch_triangles` (for the distance kernels)."""
+        """``(15, F)`` :func:`torchcap.bodies.mesh.distances.face_table` of :attr:`patch_triangles` (for the
+        distance kernels)."""
         from torchcap.bodies.mesh.distances import face_table
 
         return face_table(self.patch_triangles)
@@ -461,6 +477,44 @@ class MeshDummy:
         seg = self.vertex_segments
         local = (self.rest_vertices.to(dtype) - self.rest_joints.to(dtype)[seg])  # (V, 3)
         return (sk.rotations[:, seg] @ local[None, :, :, None])[..., 0] + sk.joints[:, seg]
+
+    # --- the Body interface's rest --------------------------------------------------------------
+    def render(self, poses: torch.Tensor, rigs) -> torch.Tensor:
+        from torchcap.bodies.mesh.render import render_dummy
+
+        return render_dummy(self, poses, rigs)
+
+    def true_volume(self, poses: torch.Tensor) -> torch.Tensor:
+        return self.volume(poses)
+
+    def posed_mesh(self, pose: torch.Tensor):
+        import trimesh
+
+        return trimesh.Trimesh(self.vertices(pose[None])[0].numpy(), self.faces.numpy(), process=False)
+
+    def motion_names(self) -> tuple[str, ...]:
+        from torchcap.bodies.mesh.motions import MOTIONS
+
+        return tuple(MOTIONS)
+
+    def motion(self, name: str) -> torch.Tensor:
+        from torchcap.bodies.mesh.motions import motion
+
+        return motion(name, self)
+
+    def hull_distance(self, points, rows, homog, slots):
+        from torchcap.bodies.mesh.hull_distance import MeshHullDistance
+
+        return MeshHullDistance(self, points, rows, homog, slots)
+
+    def first_frame_starts(self, start: torch.Tensor) -> list[torch.Tensor]:
+        bent = start.clone()
+        bent[:, list(FIRST_ELBOWS)] = FIRST_ELBOW_FLEX
+        return [self.clamp(bent)]
+
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses),
+                "vertex_error_mm": vertex_error(self, true_poses, fitted_poses)}
 
     def volume(self, poses: torch.Tensor) -> torch.Tensor:
         """``(B,)`` volume (m^3) enclosed by the posed surface (divergence theorem over the closed mesh)."""
@@ -534,7 +588,7 @@ _SAMPLES: dict = {}
 SHIPPED_SAMPLES = (48,)
 
 
-def _patch_samples(dummy: "MeshDummy", per_segment: int) -> torch.Tensor:
+def _patch_samples(dummy: MeshDummy, per_segment: int) -> torch.Tensor:
     """Area-even samples of every patch (cached per count): ``(15, M, 3)`` local; the shipped ones for the counts
     in ``SHIPPED_SAMPLES`` (trimesh's sampler may change between its versions), else trimesh's."""
     if per_segment not in _SAMPLES:
@@ -550,8 +604,8 @@ def _sample_patches(surface: dict, rest_joints: torch.Tensor, per_segment: int) 
     :meth:`MeshDummy.build_surface` returns them), computed with trimesh's even sampler (seeded per segment)."""
     import trimesh
 
-    from torchcap.bodies.simple.meshes import even_surface_samples
     from torchcap.bodies.mesh.distances import face_segments
+    from torchcap.bodies.simple.meshes import even_surface_samples
 
     vertices, all_faces = surface["vertices"], surface["faces"]
     fseg = face_segments(all_faces, surface["vertex_segments"])

@@ -11,6 +11,7 @@ cycle, two steps of 1 m, 42 frames), ``circular-walk`` (a path 2 m across, 80 fr
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -32,7 +33,7 @@ SIDE_SIGN = {"right": -1.0, "left": 1.0}  # abduction away from the body
 
 def floor_height(dummy: MeshDummy, poses: torch.Tensor) -> torch.Tensor:
     """``(T,)`` root heights that put the lowest foot vertex ``FLOOR_CLEARANCE`` above the floor."""
-    feet = (dummy.vertex_segments >= dummy.names.index("right foot")).nonzero()[:, 0]
+    feet = (dummy.vertex_segments >= dummy.segment_names.index("right foot")).nonzero()[:, 0]
     lowest = dummy.vertices(poses)[:, feet, 2].amin(-1)
     return poses[:, 2] - lowest + FLOOR_CLEARANCE
 
@@ -156,13 +157,14 @@ def gymnastics(dummy: MeshDummy, params: GymnasticsParams = GymnasticsParams()) 
     poses[:, HEADING] = params.heading
     poses[:, 2] = 0.95
     sk = dummy(poses)
-    feet = sk.joints[:, [dummy.names.index("right foot"), dummy.names.index("left foot")], :2].mean(1)
+    feet = sk.joints[:, [dummy.segment_names.index("right foot"), dummy.segment_names.index("left foot")], :2].mean(1)
     poses[:, 0:2] = poses[:, 0:2] + torch.tensor(params.position, dtype=DTYPE) - feet
     poses[:, 2] = floor_height(dummy, poses)
     return poses
 
 
-MOTIONS = {"walk": walk, "circular-walk": circular_walk, "run": run, "gymnastics": gymnastics}
+MOTIONS: dict[str, Callable[[MeshDummy], torch.Tensor]] = {
+    "walk": walk, "circular-walk": circular_walk, "run": run, "gymnastics": gymnastics}
 
 
 def motion(name: str, dummy: MeshDummy | None = None) -> torch.Tensor:

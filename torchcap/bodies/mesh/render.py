@@ -34,9 +34,8 @@ TILE = 16
 #: never skipped, whatever the rounding.
 BACK_FACING_MARGIN = 1e-9
 
-#: Frames rendered per pass by :func:`torchcap.bodies.simple.silhouettes.render`: the bounding-box pass gains nothing from more
-#: (its tables outgrow the caches): 16 frames of the walk took 75, 79, 97, 102 and 97 ms per posture with 1, 2,
-#: 4, 8 and 16 frames per pass.
+#: Frames rendered per pass by :func:`render_dummy`: the bounding-box pass gains nothing from more, as its
+#: tables outgrow the caches (measured: docs/performance.md).
 FRAMES_PER_PASS = 2
 
 
@@ -135,7 +134,7 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     out = torch.zeros(n_frames * h * w, dtype=torch.bool)
     tri = p[:, faces]  # (T, F, 3, 2)
     keep = ~back_facing(tri) if closed else None  # (T, F)
-    if not tiles_only and not bool((rig.dist[camera] != 0).any()):
+    if not tiles_only and not rig[camera].has_distortion:
         _boxes_pass(out, tri, q_flat, rig.K[camera], h, w, max_tests, keep)
         return out.reshape(-1, h, w)
     tiles, boxes = _tiles(q)
@@ -168,3 +167,19 @@ def render_mesh(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, closed: b
         sil = render_mesh_camera(vertices, faces, rig, c, closed=closed, pixels=None if pixels is None else pixels[c])
         out[:, c, :sil.shape[1], :sil.shape[2]] = sil
     return out
+
+
+def render_dummy(dummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = FRAMES_PER_PASS) -> torch.Tensor:
+    """Silhouettes ``(T, C, H, W)`` of the mesh dummy's ``(T, 32)`` postures (:meth:`MeshDummy.render`); each
+    rig's pixel rays are computed once for all its passes (the dummy's surface is closed and outward-oriented)."""
+    from torchcap.bodies.base import render_by_rig
+
+    poses = poses.to(DTYPE)
+    pixels: dict[int, list[torch.Tensor]] = {}
+
+    def draw(part: torch.Tensor, rig: Rig) -> torch.Tensor:
+        if id(rig) not in pixels:
+            pixels[id(rig)] = [normalised_pixels(rig, c) for c in range(len(rig))]
+        return render_mesh(dummy.vertices(poses[part]), dummy.faces, rig, closed=True, pixels=pixels[id(rig)])
+
+    return render_by_rig(poses, rigs, chunk, draw)

@@ -12,96 +12,8 @@ from __future__ import annotations
 
 import torch
 
+from torchcap.bodies.frames import affine_rows, local_transform, safe_norm, to_local, to_local_rows
 from torchcap.bodies.simple.model import SimpleDummy, Skeleton
-
-
-def safe_norm(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """Euclidean norm over ``dim`` with a finite (zero) gradient at the zero vector.
-
-    ``torch.linalg.vector_norm``'s backward masks the zero vector to a zero gradient;
-    ``test_gradients_finite_on_degenerate_points`` keeps that promise under test.
-    """
-    return torch.linalg.vector_norm(x, dim=dim)
-
-
-def to_local(points: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
-    """Points in every segment's solid frame.
-
-    Args:
-        points: ``(B, N, 3)`` world points.
-        skeleton: forward kinematics of ``B`` postures.
-
-    Returns:
-        ``(B, N, J, 3)`` local coordinates.
-    """
-    # one batched product: local = F^T p - F^T s, as (B, N, 4) @ (B, 4, J * 3)
-    b, j = skeleton.starts.shape[:2]
-    ones = torch.ones(*points.shape[:2], 1, dtype=points.dtype, device=points.device)
-    return (torch.cat([points, ones], -1) @ local_transform(skeleton)).reshape(b, points.shape[1], j, 3)
-
-
-def local_transform(skeleton: Skeleton) -> torch.Tensor:
-    """``(B, 4, J * 3)`` matrices ``M`` with ``[p, 1] @ M`` = every segment's local coordinates of ``p``."""
-    frames, starts = skeleton.frames, skeleton.starts  # (B, J, 3, 3), (B, J, 3)
-    b, j = starts.shape[:2]
-    rot = frames.permute(0, 2, 1, 3).reshape(b, 3, j * 3)  # [k, (j, c)] = F[j][k, c]
-    shift = -(starts[:, :, None, :] @ frames)[:, :, 0, :].reshape(b, 1, j * 3)  # -(F^T s) as a row
-    return torch.cat([rot, shift], 1)
-
-
-def to_local_rows(points: torch.Tensor, rows: torch.Tensor, skeleton: Skeleton,
-                  segments: torch.Tensor | None = None) -> torch.Tensor:
-    """Local coordinates of a flat set of points, each with its own skeleton row.
-
-    Args:
-        points: ``(P, 3)`` world points; ``rows``: ``(P,)`` their rows of ``skeleton`` (``B`` rows).
-        segments: optional ``(P,)`` one segment per point.
-
-    Returns:
-        ``(P, J, 3)`` in every segment's frame, or ``(P, 3)`` in the given segment's frame.
-    """
-    m = local_transform(skeleton)  # (B, 4, J * 3)
-    b, _, j3 = m.shape
-    if segments is None:
-        return _affine(points, m.index_select(0, rows)).reshape(points.shape[0], j3 // 3, 3)
-    m = m.reshape(b, 4, j3 // 3, 3).permute(0, 2, 1, 3)  # (B, J, 4, 3)
-    return _affine(points, m[rows, segments])
-
-
-def _affine(points: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
-    """``[p, 1] @ m`` for points ``(P, 3)`` and their matrices ``(P, 4, K)``: ``(P, K)``, summed in the order
-    and with the roundings of ``torch.bmm`` on matrices this small (its plain loop, ``((x m0 + y m1) + z m2) + m3``,
-    without fused multiply-adds; :func:`to_local_rows_reference` is the product itself)."""
-    x, y, z = points[:, 0:1], points[:, 1:2], points[:, 2:3]
-    return ((x * m[..., 0, :] + y * m[..., 1, :]) + z * m[..., 2, :]) + m[..., 3, :]
-
-
-def to_local_rows_reference(points: torch.Tensor, rows: torch.Tensor, skeleton: Skeleton,
-                            segments: torch.Tensor | None = None) -> torch.Tensor:
-    """:func:`to_local_rows` as one gathered matrix product per point (``torch.bmm`` of ``[p, 1]`` and its row's
-    matrix): the obvious version, which it equals to the last bit."""
-    m = local_transform(skeleton)  # (B, 4, J * 3)
-    b, _, j3 = m.shape
-    homog = torch.cat([points, torch.ones_like(points[:, :1])], -1)  # (P, 4)
-    if segments is None:
-        return torch.bmm(homog[:, None, :], m[rows]).reshape(points.shape[0], j3 // 3, 3)
-    m = m.reshape(b, 4, j3 // 3, 3).permute(0, 2, 1, 3)  # (B, J, 4, 3)
-    return torch.bmm(homog[:, None, :], m[rows, segments])[:, 0]
-
-
-def to_local_padded(homog: torch.Tensor, flat: torch.Tensor, skeleton: Skeleton) -> torch.Tensor:
-    """:func:`to_local_rows` of points held padded, by one batched product per row (no gathered matrices).
-
-    Args:
-        homog: ``(B, N, 4)`` each skeleton row's points with a 1 appended (padding slots: anything finite).
-        flat: ``(P,)`` the points wanted, as indices into the ``B * N`` slots.
-
-    Returns:
-        ``(P, J, 3)`` in every segment's frame.
-    """
-    m = local_transform(skeleton)  # (B, 4, J * 3)
-    out = torch.bmm(homog, m).reshape(-1, m.shape[-1])  # (B * N, J * 3)
-    return out.index_select(0, flat).reshape(flat.shape[0], -1, 3)
 
 
 def _extrude(section_sdf: torch.Tensor, height: torch.Tensor, length: torch.Tensor) -> torch.Tensor:
@@ -222,7 +134,7 @@ class _AssignedSDF(torch.autograd.Function):
     @staticmethod
     def forward(ctx, transforms, points, flat, segments, body, local):
         if local is None:  # as to_local_rows with segments
-            local = _affine(points, transforms.detach().index_select(0, flat))  # (P, 3)
+            local = affine_rows(points, transforms.detach().index_select(0, flat))  # (P, 3)
         value, gradient = assigned_sdf_local_with_gradient(body, local, segments)
         ctx.save_for_backward(points, flat, gradient)
         ctx.n_transforms = transforms.shape[0]
@@ -249,8 +161,9 @@ def assigned_sdf_rows(body: SimpleDummy, points: torch.Tensor, rows: torch.Tenso
 
     Args:
         local: optional ``(P, 3)`` the points in their segments' frames, if already at hand (without
-            gradient; e.g. gathered from :func:`to_local_padded` of every segment, as the fit does: equal up to
-            rounding). The gradient is that of the exact linear map either way; ``points`` get none.
+            gradient; e.g. gathered from :func:`torchcap.bodies.frames.to_local_padded` of every segment, as the
+            fit does: equal up to rounding). The gradient is that of the exact linear map either way; ``points``
+            get none.
     """
     transforms = local_transform(skeleton)  # (B, 4, J * 3)
     b, _, j3 = transforms.shape
@@ -338,3 +251,10 @@ def nearest_surface_local(body: SimpleDummy, local: torch.Tensor) -> torch.Tenso
     sdf = torch.maximum(section, wz).clamp_(max=0)
     sdf.add_(section.clamp_(min=0).square_().add_(wz.clamp_(min=0).square_()).sqrt_())
     return sdf.abs_().argmin(-1)
+
+
+def assigned_sdf(body: SimpleDummy, sk: Skeleton, points: torch.Tensor, j: torch.Tensor) -> torch.Tensor:
+    """Signed distance ``(B, N)`` of each point to one given segment ``j`` ``(B, N)`` (equal to
+    ``segment_sdf(...).gather(-1, j)``, computed for that segment only)."""
+    local = to_local(points, sk)  # (B, N, J, 3)
+    return assigned_sdf_local(body, local.gather(2, j[..., None, None].expand(*j.shape, 1, 3))[:, :, 0], j)

@@ -43,7 +43,7 @@ def solid_meshes(body: SimpleDummy, sections: int = 24) -> list[trimesh.Trimesh]
     meshes = []
     half_depth, half_width, corner = body.trunk
     meshes.append(prism(_rounded_rectangle(half_depth, half_width, corner, sections // 4 + 1), float(body.lengths[0])))
-    for j in range(1, len(body.names)):
+    for j in range(1, len(body.segment_names)):
         circle = np.stack([np.cos(np.linspace(0, 2 * np.pi, sections, endpoint=False)),
                            np.sin(np.linspace(0, 2 * np.pi, sections, endpoint=False))], -1)
         meshes.append(prism(float(body.radii[j]) * circle, float(body.lengths[j])))
@@ -83,4 +83,4 @@ def posture_mesh(body: SimpleDummy, pose: torch.Tensor, sections: int = 24) -> t
         transform[:3, :3] = sk.frames[0, j].numpy()
         transform[:3, 3] = sk.starts[0, j].numpy()
         parts.append(mesh.copy().apply_transform(transform))
-    return trimesh.util.concatenate(parts)
+    return trimesh.util.concatenate(parts)  # type: ignore[return-value]  # Trimesh parts concatenate to a Trimesh

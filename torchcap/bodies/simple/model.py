@@ -57,9 +57,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import torch
 
+from torchcap.bodies.base import Body
 
 N_PARAMS = 32
 N_SEGMENTS = 14
@@ -203,7 +205,8 @@ def _depth(j: int) -> int:
     return 0 if SEGMENTS[j].parent < 0 else 1 + _depth(SEGMENTS[j].parent)
 
 
-_LEVELS = [[j for j in range(1, N_SEGMENTS) if _depth(j) == d] for d in range(1, 1 + max(_depth(j) for j in range(N_SEGMENTS)))]
+_LEVELS = [[j for j in range(1, N_SEGMENTS) if _depth(j) == d]
+           for d in range(1, 1 + max(_depth(j) for j in range(N_SEGMENTS)))]
 
 
 def _level_table() -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
@@ -244,16 +247,26 @@ class Skeleton:
         return torch.stack([self.starts, self.ends], dim=-2)
 
 
-class SimpleDummy(torch.nn.Module):
-    """The paper's simple dummy: constants as buffers, posture in :meth:`forward`.
+class SimpleDummy(torch.nn.Module, Body):
+    """The paper's simple dummy: constants as buffers, posture in :meth:`forward` (:class:`Body`).
 
     >>> body = SimpleDummy()
     >>> body(torch.zeros(2, 32)).axes.shape
     torch.Size([2, 14, 2, 3])
     """
 
-    names = SEGMENT_NAMES
-    n_params = N_PARAMS
+    name = "simple"
+    segment_names = SEGMENT_NAMES
+
+    # buffers (registered in __init__)
+    lower_limits: torch.Tensor
+    upper_limits: torch.Tensor
+    lengths: torch.Tensor
+    radii: torch.Tensor
+    rest_directions: torch.Tensor
+    solid_offsets: torch.Tensor
+    angle_skews: torch.Tensor
+    angle_skews_sq: torch.Tensor
 
     def __init__(self) -> None:
         super().__init__()
@@ -298,7 +311,8 @@ class SimpleDummy(torch.nn.Module):
         for level, parents, hang_end in _LEVEL_TABLE:
             r = rots[-1].index_select(1, parents) @ local[:, level - 1]
             axis = (r @ rest[level][..., None])[..., 0]  # (B, L, 3)
-            start = torch.where(hang_end[:, None], ends[-1].index_select(1, parents), starts[-1].index_select(1, parents))
+            start = torch.where(hang_end[:, None], ends[-1].index_select(1, parents),
+                                starts[-1].index_select(1, parents))
             rots.append(r)
             starts.append(start)
             ends.append(start + lengths[level][:, None] * axis)
@@ -306,6 +320,9 @@ class SimpleDummy(torch.nn.Module):
         return Skeleton(torch.cat(starts, 1)[:, _FROM_DEPTHS], torch.cat(ends, 1)[:, _FROM_DEPTHS], frames)
 
     # --- postures ---------------------------------------------------------------------------
+    def parameter_names(self) -> list[str]:
+        return parameter_names()
+
     def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0, dtype=torch.float64) -> torch.Tensor:
         """The standard standing posture ``(32,)``: upright, arms hanging, feet on the floor."""
         pose = torch.zeros(N_PARAMS, dtype=dtype)
@@ -313,10 +330,6 @@ class SimpleDummy(torch.nn.Module):
         pose[2] = STANDING_ROOT_HEIGHT
         pose[3] = heading
         return pose
-
-    def clamp(self, poses: torch.Tensor) -> torch.Tensor:
-        """Project ``(B, 32)`` postures onto the joint limits (box clamp)."""
-        return torch.maximum(torch.minimum(poses, self.upper_limits.to(poses.dtype)), self.lower_limits.to(poses.dtype))
 
     def limit_penalty(self, poses: torch.Tensor) -> torch.Tensor:
         """Differentiable joint-limit penalty ``(B,)``: sum of squared excess over the limits (rad^2 / m^2)."""
@@ -327,3 +340,65 @@ class SimpleDummy(torch.nn.Module):
         """``(B,)`` booleans: every parameter inside its limits."""
         lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
         return ((poses >= lo - tol) & (poses <= hi + tol)).all(-1)
+
+    # --- the Body interface's rest: each delegates to the module that owns it -----------------
+    def render(self, poses: torch.Tensor, rigs) -> torch.Tensor:
+        from torchcap.bodies.simple.silhouettes import render
+
+        return render(self, poses, rigs)
+
+    def true_volume(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` volume of the union of the solids (:func:`torchcap.bodies.simple.volume.union_volume`)."""
+        from torchcap.bodies.simple.volume import union_volume
+
+        return union_volume(self, poses)
+
+    def posed_mesh(self, pose: torch.Tensor):
+        from torchcap.bodies.simple.meshes import posture_mesh
+
+        return posture_mesh(self, pose)
+
+    def motion_names(self) -> tuple[str, ...]:
+        from torchcap.bodies.simple.motions import MOTIONS
+
+        return tuple(MOTIONS)
+
+    def motion(self, name: str) -> torch.Tensor:
+        from torchcap.bodies.simple.motions import motion
+
+        return motion(name, self)
+
+    def hull_distance(self, points, rows, homog, slots):
+        from torchcap.bodies.simple.hull_distance import SimpleHullDistance
+
+        return SimpleHullDistance(self, points, rows, homog, slots)
+
+    def surface_samples(self, per_segment: int) -> torch.Tensor:
+        """``(14, M, 3)`` points evenly on each solid's surface in its local frame, cached by the dimensions."""
+        dims = (tuple(self.radii.tolist()), tuple(self.lengths.tolist()), tuple(self.trunk))
+        return _surface_samples(self, dims, per_segment).clone()
+
+    @property
+    def axis_radii(self) -> torch.Tensor:
+        """``(14,)`` the segments' radii; the trunk's is its mean half width."""
+        radii = self.radii.clone()
+        half_depth, half_width, _ = self.trunk
+        radii[0] = 0.5 * (half_depth + half_width)
+        return radii
+
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses)}
+
+
+@lru_cache(maxsize=8)
+def _surface_samples(body: SimpleDummy, dims: tuple, per_segment: int) -> torch.Tensor:
+    import numpy as np
+
+    from torchcap.bodies.simple.meshes import even_surface_samples, solid_meshes
+
+    out = []
+    for j, mesh in enumerate(solid_meshes(body, sections=32)):
+        pts = even_surface_samples(mesh, per_segment * 4, seed=j)
+        idx = np.linspace(0, len(pts) - 1, per_segment).round().astype(int)
+        out.append(torch.tensor(pts[idx], dtype=torch.float64))
+    return torch.stack(out)

@@ -17,6 +17,7 @@ together.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -36,7 +37,7 @@ def floor_contact_height(body: SimpleDummy, poses: torch.Tensor) -> torch.Tensor
     Computed for ``poses`` with their current root z; returns the corrected z.
     """
     sk = body(poses)
-    shanks = [body.names.index("right shank"), body.names.index("left shank")]
+    shanks = [body.segment_names.index("right shank"), body.segment_names.index("left shank")]
     ends = sk.ends[:, shanks]  # (T, 2, 3)
     axis = sk.frames[:, shanks, :, 2]  # (T, 2, 3) unit axes
     radius = body.radii[shanks].to(poses.dtype)
@@ -184,14 +185,14 @@ def gymnastics(body: SimpleDummy, params: GymnasticsParams = GymnasticsParams())
     poses[:, 3] = params.heading
     # keep the midpoint of the two shank ends planted at `position`
     sk = body(poses)
-    shanks = [body.names.index("right shank"), body.names.index("left shank")]
+    shanks = [body.segment_names.index("right shank"), body.segment_names.index("left shank")]
     feet = sk.ends[:, shanks, :2].mean(1)  # (T, 2) relative to a root at the origin
     poses[:, 0:2] = torch.tensor(params.position, dtype=torch.float64) - feet
     poses[:, 2] = floor_contact_height(body, poses)
     return poses
 
 
-MOTIONS = {
+MOTIONS: dict[str, Callable[[SimpleDummy], torch.Tensor]] = {
     "walk": walk,
     "run": run,
     "gymnastics": gymnastics,

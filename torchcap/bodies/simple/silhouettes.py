@@ -17,14 +17,14 @@ segment's bounding sphere are cast exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections import OrderedDict
+from dataclasses import dataclass
 
 import torch
 
+from torchcap.bodies.simple.distances import bounding_radii
 from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.cameras import DTYPE, Rig, pixel_rays
-from torchcap.bodies.simple.distances import bounding_radii
 
 TILE = 16
 CYLINDER, BOX = 0, 1
@@ -65,7 +65,7 @@ def dummy_primitives(body: SimpleDummy) -> Primitives:
             kind.append(CYLINDER)
             offset.append((sx * (hd - rc), sy * (hw - rc)))
             size.append((rc, rc))
-    for j in range(1, len(body.names)):
+    for j in range(1, len(body.segment_names)):
         r = float(body.radii[j])
         seg.append(j)
         kind.append(CYLINDER)
@@ -159,7 +159,7 @@ def _camera_tiles(rig: Rig, camera: int) -> _CameraTiles:
     return _CameraTiles(origin, dirs, tiles, axis, half_angle)
 
 
-_TILE_CACHE: "OrderedDict[tuple, _CameraTiles]" = OrderedDict()
+_TILE_CACHE: OrderedDict[tuple, _CameraTiles] = OrderedDict()
 _TILE_CACHE_SIZE = 64
 
 
@@ -223,52 +223,31 @@ def render_camera(prims: Primitives, starts: torch.Tensor, frames: torch.Tensor,
     return out.reshape(n_frames, h, w)
 
 
-def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int | None = None) -> torch.Tensor:
-    """Binary silhouettes of postures seen by a rig.
+def render(body: SimpleDummy, poses: torch.Tensor, rigs: Rig | list[Rig], chunk: int = 16) -> torch.Tensor:
+    """Binary silhouettes of postures seen by a rig (:meth:`torchcap.bodies.base.Body.render`).
 
     Args:
         poses: ``(T, 32)`` postures.
         rigs: one :class:`Rig` for every frame, or a list of ``T`` rigs of the same
             camera count (a moving rig such as ORT).
-        chunk: frames posed at once (None: 16, or the mesh renderer's ``FRAMES_PER_PASS``).
+        chunk: frames posed at once.
 
     Returns:
         ``(T, C, H, W)`` booleans, ``H, W`` the largest image size of the rig (pixels
         beyond a smaller camera's own size are False).
-
-    The mesh dummy (:class:`torchcap.bodies.mesh.model.MeshDummy`) is rendered by :mod:`torchcap.bodies.mesh.render`.
     """
-    from torchcap.bodies.mesh import render as mesh_render
-    from torchcap.bodies.mesh.model import MeshDummy
+    from torchcap.bodies.base import render_by_rig
 
-    mesh = isinstance(body, MeshDummy)
-    chunk = chunk or (mesh_render.FRAMES_PER_PASS if mesh else 16)
     poses = poses.to(DTYPE)
-    n = poses.shape[0]
-    rig_list = rigs if isinstance(rigs, list) else [rigs] * n
-    if len(rig_list) != n:
-        raise ValueError(f"{len(rig_list)} rigs for {n} frames")
-    n_cam = len(rig_list[0])
-    w_max = int(max(int(r.sizes[:, 0].max()) for r in rig_list))
-    h_max = int(max(int(r.sizes[:, 1].max()) for r in rig_list))
-    if not mesh:
-        prims = dummy_primitives(body)
-        sk = body(poses)
-    out = torch.zeros(n, n_cam, h_max, w_max, dtype=torch.bool)
-    # frames that share a rig object are rendered together
-    groups: dict[int, list[int]] = {}
-    for i, r in enumerate(rig_list):
-        groups.setdefault(id(r), []).append(i)
-    for frame_ids in groups.values():
-        rig = rig_list[frame_ids[0]]
-        # each camera's rays, once for all of the rig's passes
-        pixels = [mesh_render.normalised_pixels(rig, c) for c in range(n_cam)] if mesh else None
-        for part in torch.tensor(frame_ids).split(chunk):
-            if mesh:  # (the dummy's surface is closed and outward-oriented)
-                sil = mesh_render.render_mesh(body.vertices(poses[part]), body.faces, rig, closed=True, pixels=pixels)
-                out[part, :, :sil.shape[2], :sil.shape[3]] = sil
-                continue
-            for c in range(n_cam):
-                w, h = (int(s) for s in rig.sizes[c])
-                out[part, c, :h, :w] = render_camera(prims, sk.starts[part], sk.frames[part], rig, c)
-    return out
+    prims = dummy_primitives(body)
+    sk = body(poses)
+
+    def draw(part: torch.Tensor, rig: Rig) -> torch.Tensor:
+        w_max, h_max = (int(v) for v in rig.sizes.max(0).values)
+        out = torch.zeros(len(part), len(rig), h_max, w_max, dtype=torch.bool)
+        for c in range(len(rig)):
+            w, h = (int(s) for s in rig.sizes[c])
+            out[:, c, :h, :w] = render_camera(prims, sk.starts[part], sk.frames[part], rig, c)
+        return out
+
+    return render_by_rig(poses, rigs, chunk, draw)

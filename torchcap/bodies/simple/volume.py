@@ -19,8 +19,8 @@ import math
 
 import torch
 
-from torchcap.bodies.simple.model import SimpleDummy
 from torchcap.bodies.simple.distances import bounding_radii, rounded_rectangle_sdf, solid_sdf
+from torchcap.bodies.simple.model import SimpleDummy
 
 
 def solid_volumes(body: SimpleDummy) -> torch.Tensor:

@@ -1,0 +1,229 @@
+"""The body interface: what every dummy implements, and all that the rest of torchcap asks of one.
+
+A body is an articulated model of ``J`` rigid segments driven by ``P`` posture parameters. Everything
+above the bodies (rendering a sweep, carving, fitting, metrics, reports, the command line) calls these
+members only, never "which body are you?". A new body is a subclass in a module of its own plus one
+:func:`torchcap.bodies.register` line (a test does it with a toy body in ``tests/test_bodies.py``).
+
+What a subclass implements (abstract below):
+
+* layout: :attr:`name`, :attr:`segment_names`, :meth:`parameter_names`, :attr:`lower_limits` and
+  :attr:`upper_limits` (``(P,)``, the box the optimiser projects onto), :meth:`standing_pose`;
+* kinematics: :meth:`forward` (``body(poses)``) returning a skeleton, a dataclass of tensors with at least
+  ``starts`` and ``ends`` ``(B, J, 3)`` (each segment's axis, metres) and ``frames`` ``(B, J, 3, 3)`` (local
+  coordinates ``frames^T (x - starts)``: the frame :meth:`surface_samples` are written in);
+* what a camera sees and what is true: :meth:`render` (binary silhouettes), :meth:`true_volume`;
+* built-in motions: :meth:`motion_names`, :meth:`motion`;
+* the fit's view of the surface: :meth:`hull_distance` (distances from hull centres to the posed
+  surface, :class:`HullDistance`), :meth:`surface_samples`, :attr:`axis_radii`;
+* error measures: :attr:`error_columns` (result columns, the paper's measure :attr:`error_column` among
+  them) and :meth:`errors`.
+
+The rest have defaults that a body may override: :meth:`clamp`, :meth:`part_errors` and
+:meth:`posture_error` (the paper's section 4.2 measures over segment axes), :meth:`first_frame_starts`,
+:meth:`heading`, :meth:`posed_mesh`.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, fields
+from typing import ClassVar, Self
+
+import torch
+
+
+@dataclass
+class Closest:
+    """Each hull centre's distance to the segment it is assigned to (``P`` centres, flat over the rows).
+
+    Attributes:
+        sq_distance: ``(P,)`` squared distance (m^2) to the assigned segment's surface.
+        segment: ``(P,)`` long, the assigned segment (the paper's ``S_j``).
+        signed: ``(P,)`` signed distance (m, positive outside), where the body computes one; else None.
+        outside: ``(P,)`` booleans, centre outside the surface, where the body gives a flag instead.
+    """
+
+    sq_distance: torch.Tensor
+    segment: torch.Tensor
+    signed: torch.Tensor | None = None
+    outside: torch.Tensor | None = None
+
+    def huber(self, tau: float) -> torch.Tensor:
+        """``(P,)`` squared distance, linear beyond ``tau`` (m) for centres outside the body (:func:`huber_square`)."""
+        if self.signed is not None:
+            return huber_square(self.signed, tau)
+        assert self.outside is not None, "a Closest carries either signed distances or outside flags"
+        d2 = self.sq_distance
+        far = self.outside & (d2 > tau * tau)
+        root = torch.sqrt(torch.where(far, d2, torch.ones_like(d2)))
+        return torch.where(far, tau * (2 * root - tau), d2)
+
+
+def huber_square(x: torch.Tensor, tau: float) -> torch.Tensor:
+    """``x^2`` up to ``tau``, then linear with the same value and slope: ``tau (2 x - tau)`` (elementwise)."""
+    return torch.where(x > tau, tau * (2 * x - tau), x * x)
+
+
+class HullDistance(abc.ABC):
+    """Distances from one frame's hull centres to a body's posed surface, for the fit's objectives.
+
+    Built by :meth:`Body.hull_distance` for the flat centres of ``B`` fit rows; it may keep state between
+    calls (the mesh dummy keeps each centre's triangle), which :meth:`carry_to` hands to a subset.
+    """
+
+    @abc.abstractmethod
+    def closest(self, skeleton, exact: bool = False) -> Closest:
+        """Each centre's assigned segment and distance for a posed ``skeleton`` (with gradients).
+
+        ``exact``: no shortcut a stateful implementation may take between its searches (final values).
+        """
+
+    def carry_to(self, other: Self, keep: torch.Tensor) -> None:  # noqa: B027 optional hook; default: no state
+        """Hand the state of the centres ``keep`` ``(P,)`` (booleans) on to ``other``, built for them only."""
+
+    def search_densely(self) -> None:  # noqa: B027 optional hook; default: nothing to refresh
+        """Refresh any per-centre state more often: for the large steps of a first frame's coarse stage."""
+
+
+def detached(skeleton):
+    """The same skeleton with every tensor detached (any skeleton dataclass)."""
+    return type(skeleton)(**{f.name: getattr(skeleton, f.name).detach() for f in fields(skeleton)})
+
+
+class Body(abc.ABC):
+    """An articulated body (module docstring). Tensors are float64 unless a posture brings another dtype."""
+
+    name: ClassVar[str]
+    """Registry name (:func:`torchcap.bodies.make`), also written into sweep configs and results."""
+    segment_names: ClassVar[tuple[str, ...]]
+    """The ``J`` segments in order (one weight, one part error per segment)."""
+    error_columns: ClassVar[tuple[str, ...]] = ("posture_error_mm",)
+    """The error measures :meth:`errors` returns, in result-column order."""
+    error_column: ClassVar[str] = "posture_error_mm"
+    """The one the paper reports for this body (report tables, summaries)."""
+    error_description: ClassVar[str] = "Posture errors are the paper's (section 4.2), in mm. "
+    """One sentence for reports saying what :attr:`error_column` measures."""
+    lower_limits: torch.Tensor
+    upper_limits: torch.Tensor
+    lengths: torch.Tensor
+    """``(J,)`` segment (axis) lengths, m: the posture error's weights."""
+
+    # --- layout -------------------------------------------------------------------------------
+    @property
+    def n_params(self) -> int:
+        return int(self.lower_limits.shape[0])
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.segment_names)
+
+    @abc.abstractmethod
+    def parameter_names(self) -> list[str]:
+        """The ``P`` posture parameters' names (CSV columns)."""
+
+    @abc.abstractmethod
+    def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0) -> torch.Tensor:
+        """``(P,)`` the posture every capture starts from, standing at ``position_xy`` facing ``heading`` (rad)."""
+
+    def clamp(self, poses: torch.Tensor) -> torch.Tensor:
+        """Project ``(B, P)`` postures onto the joint limits (box clamp)."""
+        lo, hi = self.lower_limits.to(poses.dtype), self.upper_limits.to(poses.dtype)
+        return torch.maximum(torch.minimum(poses, hi), lo)
+
+    def heading(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` the subject's facing direction (rad), the one prior a capture may use (section 3.5)."""
+        return poses[:, 3]
+
+    # --- kinematics ---------------------------------------------------------------------------
+    @abc.abstractmethod
+    def forward(self, poses: torch.Tensor):
+        """Forward kinematics of ``(B, P)`` postures: a skeleton (module docstring) in their dtype."""
+
+    def __call__(self, poses: torch.Tensor):
+        return self.forward(poses)
+
+    # --- cameras and truth --------------------------------------------------------------------
+    @abc.abstractmethod
+    def render(self, poses: torch.Tensor, rigs) -> torch.Tensor:
+        """``(T, C, H, W)`` binary silhouettes of ``(T, P)`` postures seen by one rig or a list of ``T`` rigs
+        (``H, W`` the largest image size; pixels beyond a smaller camera's own size are False)."""
+
+    @abc.abstractmethod
+    def true_volume(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` the body's true volume (m^3) in each posture."""
+
+    def posed_mesh(self, pose: torch.Tensor):
+        """One posture ``(P,)`` as a ``trimesh.Trimesh`` (``torchcap mesh``)."""
+        raise NotImplementedError(f"the {self.name} body has no mesh export")
+
+    # --- motions ------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def motion_names(self) -> tuple[str, ...]:
+        """The built-in motions."""
+
+    @abc.abstractmethod
+    def motion(self, name: str) -> torch.Tensor:
+        """``(T, P)`` the true postures of a built-in motion."""
+
+    # --- fitting ------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def hull_distance(self, points: torch.Tensor, rows: torch.Tensor, homog: torch.Tensor,
+                      slots: torch.Tensor) -> HullDistance:
+        """Distances to the surface for hull centres: flat ``points`` ``(P, 3)`` of rows ``rows`` ``(P,)``, and
+        the same centres padded, ``homog`` ``(B, N, 4)`` (homogeneous), with ``slots`` ``(P,)`` their flat
+        positions in ``(B * N)``."""
+
+    @abc.abstractmethod
+    def surface_samples(self, per_segment: int) -> torch.Tensor:
+        """``(J, M, 3)`` points spread evenly on each segment's surface, in its local frame (deterministic)."""
+
+    @property
+    @abc.abstractmethod
+    def axis_radii(self) -> torch.Tensor:
+        """``(J,)`` the radius the axis objective subtracts from distances to each segment's axis (m)."""
+
+    def first_frame_starts(self, start: torch.Tensor) -> list[torch.Tensor]:
+        """Further ``(B, P)`` starts of a capture's first frame besides ``start`` (the standing posture)."""
+        return []
+
+    # --- errors -------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Each of :attr:`error_columns` (mm) ``(T,)`` for ``(T, P)`` true and fitted postures."""
+
+    def part_errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+        """``(T, J)`` mean distance (mm) between each segment's true and fitted axis (section 4.2)."""
+        from torchcap.metrics import part_errors
+
+        return part_errors(self, true_poses, fitted_poses)
+
+    def posture_error(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` the paper's posture error (mm): part errors weighted by segment length (section 4.2)."""
+        from torchcap.metrics import posture_error
+
+        return posture_error(self, true_poses, fitted_poses)
+
+
+def render_by_rig(poses: torch.Tensor, rigs, chunk: int, draw) -> torch.Tensor:
+    """The frame bookkeeping of :meth:`Body.render`: ``(T, C, H, W)`` silhouettes of ``(T, P)`` postures.
+
+    ``rigs`` is one rig for every frame or a list of ``T``; frames that share a rig object are drawn together,
+    ``chunk`` at a time, by ``draw(frames (K,), rig) -> (K, C, h, w)`` booleans (``h, w`` up to the rig's
+    largest image).
+    """
+    n = poses.shape[0]
+    rig_list = rigs if isinstance(rigs, list) else [rigs] * n
+    if len(rig_list) != n:
+        raise ValueError(f"{len(rig_list)} rigs for {n} frames")
+    w_max = int(max(int(r.sizes[:, 0].max()) for r in rig_list))
+    h_max = int(max(int(r.sizes[:, 1].max()) for r in rig_list))
+    out = torch.zeros(n, len(rig_list[0]), h_max, w_max, dtype=torch.bool)
+    groups: dict[int, list[int]] = {}
+    for i, r in enumerate(rig_list):
+        groups.setdefault(id(r), []).append(i)
+    for frame_ids in groups.values():
+        for part in torch.tensor(frame_ids).split(chunk):
+            sil = draw(part, rig_list[frame_ids[0]])
+            out[part, :, :sil.shape[2], :sil.shape[3]] = sil
+    return out

@@ -1,0 +1,29 @@
+"""The simple dummy's distances from hull centres to its posed solids, as the fit's objectives use them."""
+
+from __future__ import annotations
+
+import torch
+
+from torchcap.bodies.base import Closest, HullDistance, detached
+from torchcap.bodies.frames import to_local_padded
+from torchcap.bodies.simple.distances import assigned_sdf_rows, nearest_surface_local
+
+
+class SimpleHullDistance(HullDistance):
+    """Each centre assigned to the solid whose surface is nearest, reassigned at every call (section 3.4).
+
+    The assignment is found without gradients over all segments; the signed distance to the assigned
+    segment alone is then recomputed with its gradient written out (:func:`assigned_sdf_rows`): the same
+    value with 14 times less autograd.
+    """
+
+    def __init__(self, body, points: torch.Tensor, rows: torch.Tensor, homog: torch.Tensor, slots: torch.Tensor):
+        self.body, self.points, self.rows, self.homog, self.slots = body, points, rows, homog, slots
+
+    def closest(self, skeleton, exact: bool = False) -> Closest:
+        with torch.no_grad():
+            local = to_local_padded(self.homog, self.slots, detached(skeleton))  # (P, J, 3)
+            j = nearest_surface_local(self.body, local)
+            local = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
+        s = assigned_sdf_rows(self.body, self.points, self.rows, skeleton, j, local)
+        return Closest(s * s, j, signed=s)

@@ -1,0 +1,81 @@
+"""The options of a fit (:class:`FitConfig`); defaults left at None come from :mod:`torchcap.fitting.presets`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import torch
+
+from torchcap.errors import TorchcapError
+
+
+@dataclass
+class FitConfig:
+    """Options of a fit; every field has a default that reproduces the reported figures.
+
+    A field marked "None: the preset's" takes the value of the objective's preset for the body
+    (:mod:`torchcap.fitting.presets`) when the config is :meth:`resolved`.
+    """
+
+    objective: str = "paper"
+    """An objective's name (:func:`torchcap.fitting.objectives.names`: ``"paper"``, ``"axis"``, ``"improved"``)."""
+    weights: tuple[float, ...] | None = None
+    """Segment weights ``w_j`` in segment order (one per segment of the body); None: the preset's, else all 1."""
+    lr: float | None = None
+    """Adam step size while tracking (radians / metres per step, roughly); None: the preset's."""
+    lr_first: float = 0.05
+    """Adam step size of the coarse first stage of frame 0, which starts from the standing posture."""
+    lr_decay: float | None = None
+    """Per-step factor on the step size within a frame's fit (1 keeps it constant); None: the preset's."""
+    max_iterations: int | None = None
+    """Iteration cap per tracked frame; None: the preset's."""
+    max_iterations_first: int = 400
+    """Iteration cap of the coarse first stage of frame 0."""
+    rel_tol: float | None = None
+    """A row stops when its objective has not decreased by this fraction of its best value ..."""
+    patience: int | None = None
+    """... for this many consecutive steps. None (both): the preset's."""
+    containment_weight: float | None = None
+    """Weight of the silhouette-containment term of the improved objective; None: the preset's."""
+    containment_huber_m: float | None = None
+    """Huber threshold of the containment term, metres: a surface point further than this outside a silhouette
+    pays linearly, so a limb far outside cannot outweigh the rest; 0 keeps plain squares. None: the preset's."""
+    huber_m: float = 0.025
+    """Huber threshold of the improved objective's hull term, metres: a fixed 25 mm (docs/accuracy.md)."""
+    samples_per_segment: int = 48
+    """Surface points per segment for the containment term."""
+    adam_eps: float | None = None
+    """Adam's ``eps``; None: the preset's."""
+    predict: bool | None = None
+    """Each tracked frame is also fitted from the constant-velocity prediction ``2 x[t-1] - x[t-2]`` (in the
+    same batch) and the fit with the lower objective is kept. None: the preset's."""
+    dtype: torch.dtype = torch.float32
+    """Working precision of the fit."""
+
+    def resolved(self, body: str = "simple") -> FitConfig:
+        """This config with the objective's defaults on ``body`` (a body's name) filled in, validated."""
+        from torchcap.fitting.objectives import get
+
+        self.validate()
+        own = get(self.objective).settings(body)
+        return replace(self, **{k: v for k, v in own.items() if getattr(self, k) is None})
+
+    def validate(self) -> None:
+        from torchcap.fitting.objectives import get
+
+        get(self.objective)  # an unknown name lists the known ones
+        if self.lr_decay is not None and not 0 < self.lr_decay <= 1:
+            raise TorchcapError("lr_decay must be in (0, 1]")
+        if self.weights is not None and (len(self.weights) == 0 or any(not (w > 0) for w in self.weights)):
+            raise TorchcapError("weights must be positive numbers, one per segment")
+        for name in ("containment_weight", "containment_huber_m"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise TorchcapError(f"{name} must be zero or positive")
+        for name in ("lr", "lr_first", "rel_tol", "adam_eps"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                raise TorchcapError(f"{name} must be positive")
+        for name in ("max_iterations", "max_iterations_first", "patience"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+                raise TorchcapError(f"{name} must be at least 1")

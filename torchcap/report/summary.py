@@ -1,0 +1,36 @@
+"""A results table summarised: its error measure (:func:`error_column`) and, per configuration, the paper's
+statistics of it (:func:`summary_table`, printed by ``torchcap sweep`` and ``torchcap demo``)."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from torchcap import bodies
+from torchcap.bodies import motion_length
+from torchcap.report.paper import published
+
+
+def error_column(body: str) -> str:
+    """The results column of the paper's error measure for the body named ``body``
+    (:attr:`torchcap.bodies.base.Body.error_column`)."""
+    return bodies.make(body).error_column
+
+
+def summary_table(table: pd.DataFrame, body: str) -> pd.DataFrame:
+    """Per (motion, rig, voxel, objective) of a results table of the body named ``body``: the paper's statistics
+    of its error measure (:func:`error_column`), the published mean where the paper has one, volume ratio and
+    times."""
+    rows = []
+    keys = ["motion", "rig", "voxel_mm", "objective"]
+    column = error_column(body)
+    for (m, r, v, o), g in table.groupby(keys, sort=False):
+        e = g[column].to_numpy(dtype=float)
+        whole = len(g) == motion_length(body, m)
+        paper = published(m, r, v, body) if whole else None  # published over whole sequences
+        rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
+                     "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
+                     "posture_mean": g["posture_error_mm"].mean(),
+                     "paper_mean": paper["mean"] if paper else float("nan"),
+                     "volume_ratio": g["volume_ratio"].mean(), "iterations": g["iterations"].mean(),
+                     "fit_ms": g["fit_ms"].mean(), "carve_ms": g["carve_ms"].mean()})
+    return pd.DataFrame(rows)

@@ -1,0 +1,294 @@
+"""A sweep's config: the TOML keys, their checks and :class:`SweepConfig`, the validated result.
+
+Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
+
+    title = "Table 1"                 # report title
+    notes = "..."                     # markdown added to the report (discussion)
+    body = "simple"                   # or "mesh" (torchcap.bodies); mesh rows add vertex_error_mm
+    motions = ["walk"]                # built-in motions
+    rigs = ["P1", "P1+top"]           # presets joined by '+', or paths to calibration TOML files
+    voxel_mm = [50, 35, 20]
+    bounds = [-2, -2, 0, 2, 2, 2.2]   # carving bounds, metres (default: the 4 m x 4 m active area)
+    image_size = [512, 512]           # width, height of the presets' cameras
+    frames = "0:42"                   # a frame range of every motion (default: all frames)
+    components = "connected"          # fit each hull's largest component, as the paper's tracker (or "all")
+
+    [fit]                             # FitConfig fields; objective may be a list
+    objective = ["paper", "improved"]
+
+    [run]
+    rows_per_task = 0                 # (rig, voxel) rows per batch; 0: all rows of a motion
+
+An unknown key, a missing one or a bad value is a :class:`~torchcap.errors.TorchcapError` that names the key.
+Relative rig paths are resolved against the config file's folder.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+import warnings
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from torchcap.bodies import motion_length, motion_names, segment_names
+from torchcap.bodies import names as body_names
+from torchcap.errors import TorchcapError
+from torchcap.fitting import FitConfig, objective_names
+
+#: What a fit sees of each hull: its largest component (the paper's tracker) or all of it.
+COMPONENTS = ("connected", "all")
+_FIT_FIELDS = {f.name: f for f in fields(FitConfig) if f.name not in ("dtype", "objective")}
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """A validated sweep; build it with :func:`load_config` or :func:`parse_config`."""
+
+    motions: tuple[str, ...]
+    rigs: tuple[str, ...]
+    voxel_mm: tuple[float, ...]
+    body: str = "simple"
+    bounds: tuple[float, ...] | None = None
+    image_size: tuple[int, int] = (512, 512)
+    frames: str | None = None
+    components: str = "connected"
+    """``"connected"``: fit each hull's component of largest volume (the paper's tracker); ``"all"``: every
+    component."""
+    objectives: tuple[str, ...] = ("paper",)
+    fit: dict = field(default_factory=dict)
+    """FitConfig options other than the objective."""
+    rows_per_task: int = 0
+    title: str = ""
+    notes: str = ""
+    base: str = "."
+    """Folder that relative rig paths are resolved against (the config file's)."""
+
+    def fit_config(self, objective: str) -> FitConfig:
+        values = dict(self.fit)
+        if "weights" in values:
+            values["weights"] = tuple(values["weights"])
+        return FitConfig(objective=objective, **values)
+
+    @property
+    def carve_bounds(self) -> tuple[float, ...]:
+        from torchcap.cameras.presets import STUDIO_BOUNDS
+
+        return STUDIO_BOUNDS if self.bounds is None else self.bounds
+
+    def settings(self) -> dict:
+        """Everything that changes a row's numbers except the lists swept over (compared on resume)."""
+        return {"body": self.body, "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+                "frames": self.frames, "components": self.components, "fit": {k: self.fit[k] for k in sorted(self.fit)},
+                "rows_per_task": self.rows_per_task}
+
+    def to_toml(self) -> dict:
+        out = {"title": self.title, "body": self.body, "motions": list(self.motions), "rigs": list(self.rigs),
+               "voxel_mm": list(self.voxel_mm), "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+               "components": self.components, "fit": {"objective": list(self.objectives), **self.fit},
+               "run": {"rows_per_task": self.rows_per_task},
+               "notes": self.notes, "base": self.base}
+        if self.frames is not None:
+            out["frames"] = self.frames
+        return out
+
+
+def load_config(path: str | Path) -> SweepConfig:
+    """Read and validate a sweep TOML file; every problem names the key."""
+    path = Path(path)
+    if not path.is_file():
+        raise TorchcapError(f"sweep config {path} not found")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise TorchcapError(f"sweep config {path} is not valid TOML: {err}") from None
+    except UnicodeDecodeError:
+        raise TorchcapError(f"sweep config {path} is not a text file") from None
+    return parse_config(raw, base=path.resolve().parent, where=str(path))
+
+
+def _fail(where: str, key: str, message: str):
+    raise TorchcapError(f"{where}: key '{key}': {message}")
+
+
+def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: str | None = None) -> tuple:
+    value = raw[key]
+    key = label or key
+    if isinstance(value, (str, int, float)) and not isinstance(value, bool):
+        value = [value]
+    if not isinstance(value, list) or not value:
+        _fail(where, key, "must be a non-empty list")
+    out = []
+    for item in value:
+        ok = isinstance(item, kind) and not isinstance(item, bool)
+        if not ok or (check is not None and not check(item)):
+            _fail(where, key, f"{message}, got {item!r}")
+        out.append(item)
+    if len(set(out)) != len(out):
+        _fail(where, key, "lists a value twice")
+    return tuple(out)
+
+
+def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
+    """Validate a config given as a dict (the parsed TOML)."""
+    known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
+             "fit", "run"}
+    for key in raw:
+        if key not in known:
+            raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
+    for key in ("motions", "rigs", "voxel_mm"):
+        if key not in raw:
+            raise TorchcapError(f"{where}: missing key '{key}'")
+    body = raw.get("body", "simple")
+    if body not in body_names():
+        _fail(where, "body", f"must be one of {', '.join(body_names())}, got {body!r}")
+    names = motion_names(body)
+    motions = _list(raw, "motions", where, str, lambda m: m in names,
+                    f"must name built-in motions ({', '.join(names)})")
+    rigs = _list(raw, "rigs", where, str, None, "must be rig names or calibration paths")
+    voxels = _list(raw, "voxel_mm", where, (int, float), lambda v: 1 <= v <= 500,
+                   "must be voxel sizes in mm (1 to 500)")
+    voxels = tuple(float(v) for v in voxels)
+    bounds = raw.get("bounds")
+    if bounds is not None:
+        if (not isinstance(bounds, list) or len(bounds) != 6
+                or not all(isinstance(b, (int, float)) and not isinstance(b, bool) for b in bounds)):
+            _fail(where, "bounds", f"must be 6 numbers [x0, y0, z0, x1, y1, z1] in metres, got {bounds!r}")
+        bounds = tuple(float(b) for b in bounds)
+        if not all(bounds[i] < bounds[i + 3] for i in range(3)):
+            _fail(where, "bounds", f"needs x0 < x1, y0 < y1 and z0 < z1, got {list(bounds)}")
+    size = raw.get("image_size", [512, 512])
+    if (not isinstance(size, list) or len(size) != 2
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192 for s in size)):
+        _fail(where, "image_size", f"must be [width, height] in pixels (16 to 8192), got {size!r}")
+    frames = raw.get("frames")
+    if frames is not None:
+        from torchcap.io import parse_frames
+
+        if not isinstance(frames, str):
+            _fail(where, "frames", f"must be a range string like \"0:10\", got {frames!r}")
+        try:
+            parse_frames(frames)
+        except TorchcapError as err:
+            _fail(where, "frames", str(err))
+    for key in ("title", "notes"):
+        if not isinstance(raw.get(key, ""), str):
+            _fail(where, key, "must be a string")
+    components = raw.get("components", "connected")
+    if components not in COMPONENTS:
+        _fail(where, "components", f"must be one of {', '.join(repr(c) for c in COMPONENTS)}, got {components!r}")
+    for name in motions:
+        if not _frame_ids(frames, motion_length(body, name)):
+            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(body, name)} frames)")
+    from torchcap.cameras.presets import STUDIO_BOUNDS
+
+    for spec in rigs:
+        _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
+    objectives, fit = _parse_fit(raw.get("fit", {}), where, len(segment_names(body)))
+    run = raw.get("run", {})
+    if not isinstance(run, dict):
+        _fail(where, "run", "must be a table")
+    for key in run:
+        if key != "rows_per_task":
+            raise TorchcapError(f"{where}: unknown key 'run.{key}' (known: rows_per_task)")
+    rows = run.get("rows_per_task", 0)
+    if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
+        _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
+    config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
+                         image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
+                         fit=fit, rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""),
+                         base=str(base))
+    _check_grids(config, where)
+    return config
+
+
+def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, ...], dict]:
+    if not isinstance(fit, dict):
+        _fail(where, "fit", "must be a table")
+    options = {}
+    objectives = ("paper",)
+    for key, value in fit.items():
+        if key == "objective":
+            objectives = _list(fit, key, where, str, lambda o: o in objective_names(),
+                               f"must be among {', '.join(objective_names())}", label="fit.objective")
+            continue
+        if key not in _FIT_FIELDS:
+            raise TorchcapError(
+                f"{where}: unknown key 'fit.{key}' (known: objective, {', '.join(sorted(_FIT_FIELDS))})")
+        if key == "weights":
+            if (not isinstance(value, list) or len(value) != n_segments
+                    or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value)):
+                _fail(where, "fit.weights", f"must be {n_segments} numbers, one per segment of the body, got {value!r}")
+            value = [float(w) for w in value]
+        elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment"):
+            if not isinstance(value, int) or isinstance(value, bool):
+                _fail(where, f"fit.{key}", f"must be a whole number, got {value!r}")
+        elif key == "predict":
+            if not isinstance(value, bool):
+                _fail(where, "fit.predict", f"must be true or false, got {value!r}")
+        elif not isinstance(value, (int, float)) or isinstance(value, bool):
+            _fail(where, f"fit.{key}", f"must be a number, got {value!r}")
+        else:
+            value = float(value)
+        options[key] = value
+    for objective in objectives:
+        try:
+            values: dict[str, Any] = {k: tuple(v) if k == "weights" else v for k, v in options.items()}
+            FitConfig(objective=objective, **values).validate()
+        except TorchcapError as err:
+            raise TorchcapError(f"{where}: table 'fit': {err}") from None
+    return objectives, options
+
+
+def _is_path(spec: str) -> bool:
+    return spec.endswith(".toml") or "/" in spec or os.sep in spec
+
+
+def _rig_path(spec: str, base: Path) -> Path:
+    path = Path(spec).expanduser()
+    return path if path.is_absolute() else base / path
+
+
+def _check_rig(spec: str, base: Path, bounds: tuple[float, ...], where: str) -> None:
+    """A preset name that parses, or a calibration file that reads; warns about cameras blind to the bounds."""
+    from torchcap.cameras.presets import preset_parts
+    from torchcap.carving.carve import cameras_seeing
+    from torchcap.io import first_rig
+
+    if not _is_path(spec):
+        try:
+            preset_parts(spec)
+        except TorchcapError as err:
+            _fail(where, "rigs", str(err))
+        return
+    path = _rig_path(spec, base)
+    if not path.exists():
+        _fail(where, "rigs", f"calibration {spec!r} not found (looked for {path})")
+    try:
+        rig = first_rig(path)
+    except TorchcapError as err:
+        _fail(where, "rigs", f"{spec!r}: {err}")
+    for name, ok in zip(rig.names, cameras_seeing(rig, bounds).tolist()):
+        if not ok:
+            warnings.warn(f"rig {spec}: camera {name} sees none of the carving bounds {list(bounds)}; "
+                          "every voxel will be carved away", stacklevel=2)
+
+
+def _check_grids(config: SweepConfig, where: str) -> None:
+    from torchcap.carving.grid import VoxelGrid
+
+    for v in config.voxel_mm:
+        try:
+            VoxelGrid.from_bounds(config.carve_bounds, v / 1000.0)
+        except TorchcapError as err:
+            _fail(where, "voxel_mm", f"{v:g} mm: {err}")
+
+
+def _frame_ids(frames: str | None, length: int) -> list[int]:
+    """The frames of a motion of ``length`` frames that a config's ``frames`` range selects (all if None)."""
+    from torchcap.io import parse_frames
+
+    ids = list(range(length))
+    sel = parse_frames(frames)
+    return ids if sel is None else ids[sel]

@@ -1,0 +1,478 @@
+"""Running a sweep: each task rendered and carved once (:func:`prepare_task`), its rows fitted in units
+(:func:`fit_unit`), in this process (:func:`run`) or on Dask workers (:func:`local_cluster`, :func:`next_unit`)."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+import torch
+
+from torchcap.errors import TorchcapError
+from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, load_config
+from torchcap.sweep.plan import Task, Unit, frame_count, plan, units_of
+from torchcap.sweep.store import RESULT_COLUMNS, Store, _ordered
+
+if TYPE_CHECKING:
+    from distributed import Future
+
+# --- one task --------------------------------------------------------------------------------------
+
+
+def _rigs_for(config: SweepConfig, spec: str, poses: torch.Tensor, frame_ids: list[int]):
+    from torchcap.cameras import presets
+    from torchcap.io import read_rigs
+
+    if _is_path(spec):
+        return read_rigs(_rig_path(spec, Path(config.base)), frame_ids)
+    return presets.preset_rigs(spec, poses, tuple(config.image_size))
+
+
+def _camera_subset(small: list, big: list) -> list[int] | None:
+    """Indices of ``small``'s cameras among ``big``'s when every one is there, identical at every frame."""
+    names = big[0].names
+    if not set(small[0].names) <= set(names):
+        return None
+    cams = [names.index(n) for n in small[0].names]
+    for a, b in zip(small, big):
+        if a.names != small[0].names or b.names != names:
+            return None
+        c = torch.tensor(cams)
+        if not all(torch.equal(getattr(a, k), getattr(b, k)[c]) for k in ("K", "R", "t", "dist", "sizes")):
+            return None
+    return cams
+
+
+def _pad_masks(sils: list[torch.Tensor]) -> torch.Tensor:
+    """Per-rig ``(T, C_r, H_r, W_r)`` silhouettes to one ``(T, R, C, H, W)`` tensor (zero padded)."""
+    t = sils[0].shape[0]
+    c = max(s.shape[1] for s in sils)
+    h = max(s.shape[2] for s in sils)
+    w = max(s.shape[3] for s in sils)
+    out = torch.zeros(t, len(sils), c, h, w, dtype=torch.bool)
+    for r, s in enumerate(sils):
+        out[:, r, :s.shape[1], :s.shape[2], :s.shape[3]] = s
+    return out
+
+
+def _stack_masks(masks: list[torch.Tensor]) -> torch.Tensor:
+    """Several tasks' ``(R_i, C_i, H_i, W_i)`` silhouettes of one frame as one ``(sum R_i, C, H, W)`` (zero padded)."""
+    if len(masks) == 1:
+        return masks[0]
+    c, h, w = (max(m.shape[k] for m in masks) for k in (1, 2, 3))
+    out = torch.zeros(sum(m.shape[0] for m in masks), c, h, w, dtype=torch.bool)
+    r = 0
+    for m in masks:
+        out[r:r + m.shape[0], :m.shape[1], :m.shape[2], :m.shape[3]] = m
+        r += m.shape[0]
+    return out
+
+
+@dataclass
+class Prepared:
+    """What every objective of a task fits to: the true postures, the rigs, silhouettes and hulls, and the
+    render and carve times (:func:`prepare_task`). ``fit_hulls`` are what the fits see: each hull's largest
+    component with ``components = "connected"`` (cut once for all objectives), else ``hulls`` themselves."""
+
+    poses: torch.Tensor  # (T, 32) true postures of the fitted frames
+    frame_ids: list[int]
+    rigs: dict  # rig spec -> its per-frame rigs
+    rig_names: list[str]
+    masks: torch.Tensor  # (T, R, C, H, W)
+    volumes: torch.Tensor  # (T,) true volumes
+    hulls: dict  # (rig, voxel) -> per-frame hulls
+    fit_hulls: dict  # the same keys
+    render_ms: dict
+    carve_ms: dict
+
+
+def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
+    """Render and carve every frame of one task (shared by its objectives); ``body`` None makes the config's."""
+    from torchcap.bodies import make
+
+    body = make(config.body) if body is None else body
+    all_poses = body.motion(task.motion)
+    frame_ids = _frame_ids(config.frames, all_poses.shape[0])
+    poses = all_poses[frame_ids]
+    rig_names = list(dict.fromkeys(r for r, _ in task.groups))
+    rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
+    masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
+    hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
+    fit_hulls = ({g: [h.connected() for h in hs] for g, hs in hulls.items()} if config.components == "connected"
+                 else hulls)
+    return Prepared(poses, frame_ids, rigs, rig_names, masks, body.true_volume(poses), hulls, fit_hulls, render_ms,
+                    carve_ms)
+
+
+def fit_unit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | Path | None = None,
+             progress=None, body=None) -> list[pd.DataFrame]:
+    """Fit the prepared frames of a unit's tasks (``prepared`` in the same order) in one batch; returns each
+    task's wide DataFrame."""
+    from torchcap.bodies import make
+
+    body = make(config.body) if body is None else body
+    fitted = _capture_unit(config, unit, body, prepared, checkpoints, progress)
+    return [_rows(task, unit.objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms,
+                  p.carve_ms, f) for task, p, f in zip(unit.tasks, prepared, fitted)]
+
+
+def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
+    """Silhouettes ``(T, R, C, H, W)`` of every rig of a task (padded) and the render ms per frame of each.
+
+    The rigs with most cameras are rendered first; a rig whose cameras all belong to one already
+    rendered (P1 inside P1+top) takes its silhouettes from it (render time 0).
+    """
+    sils: dict[str, torch.Tensor] = {}
+    render_ms: dict[str, float] = {}
+    for spec in sorted(rig_names, key=lambda r: -len(rigs[r][0])):
+        for other in sils:
+            cams = _camera_subset(rigs[spec], rigs[other])
+            if cams is not None:
+                w, h = (int(v) for v in rigs[spec][0].sizes.max(0).values)
+                sils[spec], render_ms[spec] = sils[other][:, cams, :h, :w], 0.0
+                break
+        else:
+            t0 = time.perf_counter()
+            sils[spec] = body.render(poses, rigs[spec])
+            render_ms[spec] = 1000 * (time.perf_counter() - t0) / poses.shape[0]
+    return _pad_masks([sils[spec] for spec in rig_names]), render_ms
+
+
+def _carve_groups(config: SweepConfig, task: Task, rigs: dict, rig_names: list[str], masks: torch.Tensor):
+    """The hulls of every (rig, voxel) group at every frame, and the carve ms per frame of each group."""
+    from torchcap.cameras import RigBatch
+    from torchcap.carving.carve import carve
+    from torchcap.carving.grid import VoxelGrid
+
+    n_frames = masks.shape[0]
+    hulls, carve_ms = {}, {}
+    for spec, voxel in task.groups:
+        grid = VoxelGrid.from_bounds(config.carve_bounds, voxel / 1000.0)
+        r = rig_names.index(spec)
+        t0 = time.perf_counter()
+        out = []
+        for i in range(0, n_frames, 16):  # 16 frames per call bounds memory
+            out += carve(masks[i:i + 16, r, :len(rigs[spec][0])], RigBatch.stack(rigs[spec][i:i + 16]), [grid])
+        carve_ms[(spec, voxel)] = 1000 * (time.perf_counter() - t0) / n_frames
+        hulls[(spec, voxel)] = out
+    return hulls, carve_ms
+
+
+def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoints, progress) -> list[dict]:
+    """Batched capture of every group of the unit's tasks with its objective, checkpointed per frame. The
+    rows are the tasks' groups in order; a task's rows leave the batch after its last frame.
+
+    Returns, per task, ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` of its ``B`` rows and its
+    ``fit_ms (T,)``, the batch's wall time per frame divided by the rows in the batch.
+    """
+    from torchcap.bodies import initial_heading
+    from torchcap.cameras import RigBatch
+    from torchcap.fitting import capture, make_targets
+    from torchcap.fitting import objective as objective_spec
+
+    tasks, objective = unit.tasks, unit.objective
+    needs_silhouettes = objective_spec(objective).needs_silhouettes
+    lengths = [p.masks.shape[0] for p in prepared]
+    sizes = [len(t.groups) for t in tasks]
+    starts = [sum(sizes[:i]) for i in range(len(tasks))]
+    n_frames = max(lengths)
+    live = [[i for i in range(len(tasks)) if lengths[i] > f] for f in range(n_frames)]  # the tasks at each frame
+    rows = [torch.cat([torch.arange(starts[i], starts[i] + sizes[i]) for i in ids]) for ids in live]
+    path = None
+    empty: dict[str, list] = {"poses": [], "D": [], "iterations": [], "fit_ms": []}
+    state = empty
+    if checkpoints is not None and Path(checkpoints).is_dir():
+        path = Path(checkpoints) / f"{unit.key(config)}.pt"
+        if path.is_file():
+            try:
+                state = torch.load(path, weights_only=True)
+            except Exception:  # unreadable (cut short): the unit starts again
+                state = empty
+    done = len(state["poses"])
+    if progress is not None and done:
+        progress(sum(min(done, n) for n in lengths))
+
+    def targets():  # the hulls are already what the fit sees (Prepared.fit_hulls)
+        for f in range(done, n_frames):
+            hs = [prepared[i].fit_hulls[g][f] for i in live[f] for g in tasks[i].groups]
+            if not needs_silhouettes:
+                yield rows[f], make_targets(hs, connected=False)
+                continue
+            names = [(i, r) for i in live[f] for r in prepared[i].rig_names]
+            batch = RigBatch.stack([prepared[i].rigs[r][f] for i, r in names])
+            masks = _stack_masks([prepared[i].masks[f] for i in live[f]])
+            view = [names.index((i, r)) for i in live[f] for r, _ in tasks[i].groups]
+            yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False)
+
+    def record(t, result, ms):
+        f = done + t
+        full = {"poses": torch.full((sum(sizes), result.poses.shape[1]), float("nan"), dtype=result.poses.dtype),
+                "D": torch.full((sum(sizes),), float("nan"), dtype=result.objective_D.dtype),
+                "iterations": torch.zeros(sum(sizes), dtype=result.iterations.dtype)}
+        for key, value in (("poses", result.poses), ("D", result.objective_D), ("iterations", result.iterations)):
+            state[key].append(full[key].index_copy_(0, rows[f], value))
+        state["fit_ms"].append(ms)
+        if path is not None:
+            tmp = path.with_suffix(".tmp")
+            torch.save(state, tmp)
+            os.replace(tmp, path)
+        if progress is not None:
+            progress(len(live[f]))
+
+    if done < n_frames:
+        previous = state["poses"][-1] if done else None
+        before = state["poses"][-2] if done > 1 else None
+        heading = torch.cat([torch.full((sizes[i],), initial_heading(config.body, t.motion, p.frame_ids[0]),
+                                        dtype=torch.float64) for i, (t, p) in enumerate(zip(tasks, prepared))])
+        capture(body, targets(), heading, config.fit_config(objective), progress=record, previous=previous,
+                before=before)
+    out = []
+    for i in range(len(tasks)):
+        n, cols = lengths[i], slice(starts[i], starts[i] + sizes[i])
+        out.append({"poses": torch.stack(state["poses"][:n])[:, cols], "D": torch.stack(state["D"][:n])[:, cols],
+                    "iterations": torch.stack(state["iterations"][:n])[:, cols],
+                    "fit_ms": [ms / len(rows[f]) for f, ms in enumerate(state["fit_ms"][:n])]})
+    return out
+
+
+def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms,
+          fitted) -> pd.DataFrame:
+    """The wide table of one task and objective: result columns, the part errors and the fitted parameters.
+
+    The error columns are the body's (:attr:`torchcap.bodies.base.Body.error_columns`): the posture error,
+    then any others (the mesh dummy's vertex error, its measure in the paper's section 4.4) beside it.
+    """
+    tables = []
+    for b, (spec, voxel) in enumerate(task.groups):
+        recovered = fitted["poses"][:, b]
+        parts = body.part_errors(poses, recovered).numpy()
+        errors = body.errors(poses, recovered)
+        hs = hulls[(spec, voxel)]
+        volume = [h.volume_m3 for h in hs]
+        table = pd.DataFrame({
+            "motion": task.motion, "rig": spec, "n_cameras": len(rigs[spec][0]), "voxel_mm": voxel,
+            "objective": objective, "frame": frame_ids,
+            "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
+            "posture_error_mm": errors["posture_error_mm"].numpy(), "objective_D": fitted["D"][:, b].numpy(),
+            "iterations": fitted["iterations"][:, b].numpy(),
+            "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
+            "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
+            "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],
+            "fit_ms": fitted["fit_ms"],
+        })
+        for k, column in enumerate(c for c in body.error_columns if c != "posture_error_mm"):
+            table.insert(table.columns.get_loc("posture_error_mm") + 1 + k, column, errors[column].numpy())
+        for j, name in enumerate(body.segment_names):
+            table[name] = parts[:, j]
+        for k, name in enumerate(body.parameter_names()):
+            table[name] = recovered[:, k].numpy()
+        tables.append(table)
+    return pd.concat(tables, ignore_index=True)
+
+
+# --- running ------------------------------------------------------------------------------------
+
+
+def run(config: SweepConfig | str | Path, out: str | Path | None = None, scheduler: str | None = None,
+        workers: int | None = None, progress: bool = False) -> pd.DataFrame:
+    """Run a sweep; returns the wide results table (results, part errors and fitted parameters per row).
+
+    Args:
+        config: a :class:`SweepConfig` or the path of a TOML file.
+        out: output folder (results are written, and a rerun resumes there); None keeps
+            everything in memory.
+        scheduler: address of a Dask scheduler (``tcp://host:8786``): tasks run on its workers.
+        workers: start a local Dask cluster with this many worker processes.
+        progress: show a tqdm progress bar.
+    """
+    if not isinstance(config, SweepConfig):
+        config = load_config(config)
+    store = Store(out, config) if out is not None else None
+    if store is not None:
+        store.open()
+    done = store.done() if store is not None else set()
+    tasks = plan(config, done)
+    total = sum(frame_count(config, t.motion) * len(t.objectives) for t in tasks)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, unit="frame", desc="sweep", disable=not progress, leave=True)
+    finished: list[pd.DataFrame] = []
+
+    def keep(task, objective, table):
+        if store is not None:
+            store.save(task, objective, table)
+        finished.append(table)
+
+    try:
+        if scheduler is None and workers is None:
+            _run_serial(config, tasks, store, bar, keep)
+        else:
+            _run_dask(config, tasks, store, scheduler, workers, bar, keep)
+    finally:
+        bar.close()
+    if store is not None:
+        return store.write_csvs()
+    if not finished:
+        return pd.DataFrame(columns=RESULT_COLUMNS)
+    return _ordered(pd.concat(finished, ignore_index=True), config)
+
+
+def _run_serial(config, tasks, store, bar, keep) -> None:
+    """Run the units in this process, each task prepared (rendered and carved) when a unit first needs it and
+    let go after the last unit that does."""
+    from torchcap.bodies import make
+
+    body = make(config.body)  # one body (the mesh dummy loads its lattices once)
+    units = units_of(config, tasks)
+    checkpoints = store.checkpoints if store is not None else None
+    prepared: dict[Task, Prepared] = {}
+    for n, unit in enumerate(units):
+        for task in unit.tasks:
+            if task not in prepared:
+                prepared[task] = prepare_task(config, task, body)
+        rows = sum(len(t.groups) for t in unit.tasks)
+        bar.set_postfix_str(f"{'+'.join(t.motion for t in unit.tasks)}, {unit.objective}: {rows} rows", refresh=False)
+        tables = fit_unit(config, unit, [prepared[t] for t in unit.tasks], checkpoints, bar.update, body)
+        for task, table in zip(unit.tasks, tables):
+            keep(task, unit.objective, table)
+        if store is not None:
+            store.forget(unit)
+        for task in list(prepared):
+            if not any(task in later.tasks for later in units[n + 1:]):
+                del prepared[task]
+
+
+def _dask_prepare(config: SweepConfig, task: Task, threads: int) -> Prepared:
+    torch.set_num_threads(threads)
+    return prepare_task(config, task)
+
+
+def _dask_fit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | None,
+              threads: int) -> list[pd.DataFrame]:
+    torch.set_num_threads(threads)
+    return fit_unit(config, unit, prepared, checkpoints)
+
+
+#: A fit of several tasks in one batch costs about this fraction of their fits one at a time (see docs/performance.md).
+JOINT_COST = 0.75
+
+
+def _fit_cost(config: SweepConfig, unit: Unit) -> float:
+    """A unit's fitting cost, estimated: frames times rows of its tasks times the objective's relative cost on
+    the body (:meth:`torchcap.fitting.Objective.relative_cost`, measured: docs/performance.md)."""
+    from torchcap.fitting import objective
+
+    row_frames = sum(frame_count(config, t.motion) * len(t.groups) for t in unit.tasks)
+    cost = row_frames * objective(unit.objective).relative_cost(config.body)
+    return cost * (JOINT_COST if len(unit.tasks) > 1 else 1.0)
+
+
+#: Dask settings of :func:`local_cluster`: its upkeep (health tick, system monitor, work stealing) slowed, as it takes
+#: CPU from the workers; :func:`_run_dask` places the units itself (see docs/performance.md).
+QUIET_CLUSTER = {"distributed.admin.tick.interval": "1s", "distributed.admin.system-monitor.interval": "5s",
+                 "distributed.scheduler.work-stealing": False}
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes for sweeps.
+
+    ``MALLOC_TRIM_THRESHOLD_`` is left unset in the workers (neither set by the nannies, as Dask does, nor inherited
+    from this process): Dask's value makes glibc return PyTorch's large temporaries at every free, which slows the
+    fits. The cluster's upkeep is slowed (:data:`QUIET_CLUSTER`). See docs/performance.md.
+    """
+    import dask
+    from dask.distributed import LocalCluster
+
+    inherited = os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    try:
+        with dask.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None, **QUIET_CLUSTER}):
+            return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    finally:
+        if inherited is not None:
+            os.environ["MALLOC_TRIM_THRESHOLD_"] = inherited
+
+
+def next_unit(to_prepare: list[Task], units: list[Unit], ready: set) -> Task | Unit | None:
+    """What a free worker thread does next, taken out of the lists: a task still to prepare (render and carve),
+    the first in ``to_prepare``, while any is left; else the first fit in ``units`` (sorted costliest first)
+    whose tasks are all in ``ready`` (prepared); None if nothing can start yet."""
+    if to_prepare:
+        return to_prepare.pop(0)
+    pick = next((u for u in units if all(t in ready for t in u.tasks)), None)
+    if pick is not None:
+        units.remove(pick)
+    return pick
+
+
+def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
+    """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
+    cluster = None
+    try:
+        if scheduler is not None:
+            client = Client(scheduler, timeout="20s")
+        else:
+            cluster = local_cluster(workers)
+            client = Client(cluster)
+    except (OSError, TimeoutError) as err:
+        raise TorchcapError(f"cannot reach the Dask scheduler {scheduler}: {err}") from None
+    # a local cluster shares this machine's cores among its workers; remote workers get this process's count
+    threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
+    try:
+        checkpoints = str(store.checkpoints.resolve()) if store is not None else None
+        # Each task is rendered and carved once (a "prepare"); its objectives are then fitted as units of their
+        # own (units_of: one task's, or several tasks' in one batch). Both are handed out here, one per worker
+        # thread as each frees up: the prepares first, largest first, then the costliest fit whose tasks are
+        # prepared (longest-first list scheduling; left to itself the scheduler keeps a task's fits on the worker
+        # that holds its silhouettes). A thread with no fit ready waits for the next prepare to finish instead of
+        # for all of them.
+        slots = [a for a, w in client.scheduler_info()["workers"].items() for _ in range(max(1, w.get("nthreads", 1)))]
+        units = sorted(units_of(config, tasks), key=lambda u: -_fit_cost(config, u))
+        to_prepare = sorted(tasks, key=lambda t: -frame_count(config, t.motion) * len(t.groups))
+        prepared: dict[Task, Future[Prepared]] = {}
+        ready: set[Task] = set()
+        running: dict[Future[Any], tuple[Task | Unit, str]] = {}
+        finished = as_completed()
+
+        def start(address) -> bool:
+            """Start the next unit on a free worker thread; False if none can start yet."""
+            pick = next_unit(to_prepare, units, ready)
+            if pick is None:
+                return False
+            future: Future[Any]
+            if isinstance(pick, Task):
+                future = prepared[pick] = client.submit(_dask_prepare, config, pick, threads, pure=False,
+                                                        workers=[address], allow_other_workers=True)
+            else:
+                future = client.submit(_dask_fit, config, pick, [prepared[t] for t in pick.tasks], checkpoints,
+                                       threads, pure=False, workers=[address], allow_other_workers=True)
+            running[future] = (pick, address)
+            finished.add(future)
+            return True
+
+        idle = [a for a in slots if not start(a)]
+        for future in finished:
+            pick, address = running.pop(future)
+            if isinstance(pick, Task):  # a prepare: its result stays on its worker for the fits
+                if future.status == "error":
+                    future.result()  # raises the worker's error here
+                ready.add(pick)
+            else:
+                for task, table in zip(pick.tasks, future.result()):
+                    keep(task, pick.objective, table)
+                    bar.update(frame_count(config, task.motion))
+                if store is not None:
+                    store.forget(pick)
+            idle = [a for a in idle + [address] if not start(a)]
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+

@@ -1,0 +1,149 @@
+"""A sweep's output folder (:class:`Store`): its finished rows, the CSVs derived from them, checkpoints, the config.
+
+Layout of ``DIR``::
+
+    sweep.toml          the config, the settings compared on resume, the code fingerprint
+    groups/*.csv        one file per finished (task, objective), written atomically
+    checkpoints/*.pt    per-frame state of a unit in progress
+    results.csv         result_columns(body), rebuilt from groups/
+    parts.csv           per-segment errors (mm)
+    poses.csv           fitted parameters
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from pathlib import Path
+
+import pandas as pd
+
+from torchcap.bodies import parameter_names, segment_names
+from torchcap.errors import TorchcapError
+from torchcap.fingerprint import code_fingerprint
+from torchcap.sweep.config import SweepConfig
+from torchcap.sweep.plan import Task, frame_count
+
+#: Columns of results.csv every body has, in order (``objective`` names the fitting objective).
+RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame", "volume_ratio", "posture_error_mm",
+                  "objective_D", "iterations", "inner_voxels", "boundary_voxels", "hull_volume_m3", "true_volume_m3",
+                  "render_ms", "carve_ms", "fit_ms"]
+
+
+def result_columns(body: str) -> list[str]:
+    """The columns of results.csv for the body named ``body``: :data:`RESULT_COLUMNS`, then the body's further
+    error measures (:attr:`torchcap.bodies.base.Body.error_columns`; the mesh dummy's ``vertex_error_mm``)."""
+    from torchcap import bodies
+
+    return RESULT_COLUMNS + [c for c in bodies.make(body).error_columns if c not in RESULT_COLUMNS]
+
+
+class Store:
+    """A sweep's output folder: per-task group files, the derived CSVs and checkpoints."""
+
+    def __init__(self, out: str | Path, config: SweepConfig):
+        self.out = Path(out)
+        self.groups = self.out / "groups"
+        self.checkpoints = self.out / "checkpoints"
+        self.config = config
+
+    def open(self) -> None:
+        """Create the folder, or check that the sweep already in it has the same settings."""
+        import tomli_w
+
+        if self.out.exists() and not self.out.is_dir():
+            raise TorchcapError(f"--out {self.out} exists and is not a folder")
+        stored = self.out / "sweep.toml"
+        if stored.is_file():
+            previous = tomllib.loads(stored.read_text())
+            before = previous.get("settings", {})
+            now = json.loads(json.dumps(_drop_none(self.config.settings())))
+            if before != now:
+                keys = [k for k in set(before) | set(now) if before.get(k) != now.get(k)]
+                raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(sorted(keys))}); "
+                                    "use another --out, or delete the folder to start again")
+            code = previous.get("code")
+            if code != code_fingerprint() and self._computed():
+                raise TorchcapError(
+                    f"{self.out} holds rows computed by other torchcap code "
+                    f"(code fingerprint {code or 'not recorded'}, "
+                    f"this code {code_fingerprint()}); resuming would mix them with rows of this code. Finish the "
+                    f"sweep with the code that started it, use another --out, or delete {self.groups} and "
+                    f"{self.checkpoints} to compute every row again")
+        self.groups.mkdir(parents=True, exist_ok=True)
+        self.checkpoints.mkdir(exist_ok=True)
+        data = {"config": _drop_none(self.config.to_toml()), "settings": _drop_none(self.config.settings()),
+                "code": code_fingerprint()}
+        _atomic_write(stored, tomli_w.dumps(data))
+
+    def _computed(self) -> bool:
+        """Does the folder hold rows a run would reuse (finished groups or checkpoints)?"""
+        return any(self.groups.glob("*.csv")) or any(self.checkpoints.glob("*.pt"))
+
+    def wide(self) -> pd.DataFrame:
+        """Every finished row (all group files), in a stable order."""
+        files = sorted(self.groups.glob("*.csv"))
+        if not files:
+            return pd.DataFrame(columns=RESULT_COLUMNS)
+        table = pd.concat([pd.read_csv(f, dtype={"rig": str}) for f in files], ignore_index=True)
+        return _ordered(table, self.config)
+
+    def done(self) -> set:
+        table = self.wide()
+        if table.empty:
+            return set()
+        units = set()
+        for (m, r, v, o), g in table.groupby(["motion", "rig", "voxel_mm", "objective"]):
+            if len(g) == frame_count(self.config, m):
+                units.add((m, r, float(v), o))
+        return units
+
+    def save(self, task: Task, objective: str, table: pd.DataFrame) -> None:
+        """Write one finished (task, objective) atomically, rebuild the CSVs, drop its checkpoint."""
+        key = task.key(objective, self.config)
+        _atomic_write(self.groups / f"{key}.csv", table.to_csv(index=False))
+        self.write_csvs()
+        (self.checkpoints / f"{key}.pt").unlink(missing_ok=True)
+
+    def forget(self, unit) -> None:
+        """Drop a finished unit's checkpoint (a unit of several tasks keeps one of its own, :meth:`Unit.key`)."""
+        (self.checkpoints / f"{unit.key(self.config)}.pt").unlink(missing_ok=True)
+
+    def write_csvs(self) -> pd.DataFrame:
+        """``results.csv``, ``parts.csv`` and ``poses.csv`` from the group files; returns the wide table."""
+        table = self.wide()
+        keys = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"]
+        # results keep 10 significant digits; part errors (mm) and parameters (m, rad) 7, i.e. below a micrometre
+        body = self.config.body
+        results = result_columns(body)
+        for name, columns, digits in (("results.csv", results, 10), ("parts.csv", keys + list(segment_names(body)), 7),
+                                      ("poses.csv", keys + parameter_names(body), 7)):
+            present = [c for c in columns if c in table.columns]
+            _atomic_write(self.out / name, table[present].to_csv(index=False, float_format=f"%.{digits}g"))
+        return table
+
+
+def _drop_none(d: dict) -> dict:
+    return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _ordered(table: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
+    """Rows in config order: motion, rig, voxel, objective, frame (rows of dropped config entries last)."""
+    def rank(values, order):
+        index = {v: i for i, v in enumerate(order)}
+        return values.map(lambda v: index.get(v, len(order)))
+
+    table = table.assign(_m=rank(table["motion"], config.motions), _r=rank(table["rig"], config.rigs),
+                         _v=rank(table["voxel_mm"].astype(float), config.voxel_mm),
+                         _o=rank(table["objective"], config.objectives))
+    table = table.sort_values(["_m", "motion", "_r", "rig", "_v", "voxel_mm", "_o", "objective", "frame"],
+                              kind="stable")
+    return table.drop(columns=["_m", "_r", "_v", "_o"]).reset_index(drop=True)
+
