@@ -13,6 +13,7 @@ import argparse
 import math
 
 import torch
+from _args import add_converged_fit, frame_list, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.distances import nearest_surface
@@ -45,18 +46,6 @@ def dense_rig(n_ring: int = 24, radius: float = 3.0):
                     fit_focal(c, rot, box_corners()).tolist())
 
 
-def frame_list(frames: list[int]) -> str:
-    """``0, 6, ..., 36`` for a long list of frame numbers, all of them for a short one."""
-    return ", ".join(map(str, frames)) if len(frames) <= 3 else f"{frames[0]}, {frames[1]}, ..., {frames[-1]}"
-
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--motion", default="walk", choices=list(MOTIONS), help="built-in motion (default: walk)")
@@ -72,9 +61,7 @@ def parser() -> argparse.ArgumentParser:
                    help="image side of the high-resolution preset rig; 0 skips it (default: 1024)")
     p.add_argument("--hires-voxels-mm", type=float, nargs="+", default=[50],
                    help="voxel sizes of the high-resolution rig (default: 50)")
-    p.add_argument("--max-iterations", type=int, default=400, help="the fit's iteration cap (default: 400)")
-    p.add_argument("--rel-tol", type=float, default=1e-5, help="the fit's stopping tolerance (default: 1e-5)")
-    p.add_argument("--patience", type=int, default=30, help="the fit's stopping patience (default: 30)")
+    add_converged_fit(p)
     return p
 
 

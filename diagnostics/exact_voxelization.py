@@ -23,6 +23,7 @@ subject's true initial heading (the first frame's parameter 3), the one prior ca
 import argparse
 
 import torch
+from _args import add_converged_fit, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.distances import bounding_radii, segment_sdf
@@ -66,13 +67,6 @@ def summary(body, truth, fitted) -> str:
     return f"{err.mean():.2f} / {err.max():.2f} (arms {parts[4:8].mean():.1f}, legs {parts[10:14].mean():.1f})"
 
 
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--motion", default="walk", choices=list(MOTIONS), help="built-in motion (default: walk)")
@@ -81,10 +75,7 @@ def parser() -> argparse.ArgumentParser:
                    help="fit every n-th of the tracked frames from the truth (default: 6)")
     p.add_argument("--rig", default="P1+top", help="preset rig whose carved hulls are compared (default: P1+top)")
     p.add_argument("--voxels-mm", type=float, nargs="+", default=[50, 35, 20], help="voxel sizes (default: 50 35 20)")
-    p.add_argument("--max-iterations", type=int, default=400,
-                   help="iteration cap of the hard-converged fits (default: 400)")
-    p.add_argument("--rel-tol", type=float, default=1e-5, help="their stopping tolerance (default: 1e-5)")
-    p.add_argument("--patience", type=int, default=30, help="their stopping patience (default: 30)")
+    add_converged_fit(p)
     return p
 
 

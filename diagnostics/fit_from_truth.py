@@ -9,6 +9,8 @@ a markdown table, one row per voxel size and objective: the posture error of eac
 
 import argparse
 
+from _args import add_converged_fit, frame_list, positive_int
+
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.motions import MOTIONS, motion
 from torchcap.bodies.simple.silhouettes import render
@@ -20,18 +22,6 @@ from torchcap.io import select_frames
 from torchcap.metrics import posture_error
 
 
-def frame_list(frames: list[int]) -> str:
-    """``0, 6, ..., 36`` for a long list of frame numbers, all of them for a short one."""
-    return ", ".join(map(str, frames)) if len(frames) <= 3 else f"{frames[0]}, {frames[1]}, ..., {frames[-1]}"
-
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--motion", default="walk", choices=list(MOTIONS), help="built-in motion (default: walk)")
@@ -41,9 +31,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--voxels-mm", type=float, nargs="+", default=[50, 20], help="voxel sizes (default: 50 20)")
     p.add_argument("--objectives", nargs="+", default=["paper", "improved"],
                    help="objectives fitted (default: paper improved)")
-    p.add_argument("--max-iterations", type=int, default=400, help="the fit's iteration cap (default: 400)")
-    p.add_argument("--rel-tol", type=float, default=1e-5, help="the fit's stopping tolerance (default: 1e-5)")
-    p.add_argument("--patience", type=int, default=30, help="the fit's stopping patience (default: 30)")
+    add_converged_fit(p)
     return p
 
 

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 
 import torch
+from _args import add_converged_fit, frame_list, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.motions import MOTIONS, motion
@@ -78,18 +79,6 @@ def search(floor: Callable[[list[float]], float], start: list[float], start_floo
     return best, best_floor
 
 
-def frame_list(frames: list[int]) -> str:
-    """``0, 2, ..., 40`` for a long list of frame numbers, all of them for a short one."""
-    return ", ".join(map(str, frames)) if len(frames) <= 3 else f"{frames[0]}, {frames[1]}, ..., {frames[-1]}"
-
-
-def positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--motion", default="walk", choices=list(MOTIONS), help="built-in motion (default: walk)")
@@ -104,9 +93,7 @@ def parser() -> argparse.ArgumentParser:
                    help="the search's factors, in turn (default: 2 2 1.5 1.25)")
     p.add_argument("--min-gain-mm", type=float, default=0.02,
                    help="a change is kept when it lowers the floor by this much (default: 0.02)")
-    p.add_argument("--max-iterations", type=int, default=400, help="iteration cap of the fits (default: 400)")
-    p.add_argument("--rel-tol", type=float, default=1e-5, help="their stopping tolerance (default: 1e-5)")
-    p.add_argument("--patience", type=int, default=30, help="their stopping patience (default: 30)")
+    add_converged_fit(p)
     return p
 
 

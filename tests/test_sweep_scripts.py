@@ -23,7 +23,8 @@ from torchcap.fitting import FitConfig, capture, fit, make_targets
 from torchcap.metrics import posture_error
 
 DIAGNOSTICS = Path(__file__).resolve().parents[1] / "diagnostics"
-SCRIPTS = sorted(p.name for p in DIAGNOSTICS.glob("*.py"))
+SCRIPTS = sorted(p.name for p in DIAGNOSTICS.glob("*.py") if not p.name.startswith("_"))  # _args.py: shared pieces
+sys.path.insert(0, str(DIAGNOSTICS))  # the scripts import their sibling _args, as when run from the folder
 
 
 def load(name: str):

@@ -9,6 +9,7 @@ from torchcap.cameras.projection import (
     nearest_pixel,
     normalised_to_pixels,
     perspective,
+    pixel_coordinates,
     pixel_rays,
     pixels_to_normalised,
     project,
@@ -20,5 +21,6 @@ from torchcap.cameras.projection import (
 from torchcap.cameras.rig import DTYPE, Rig, RigBatch, intrinsics, look_at_rotation, make_rig
 
 __all__ = ["DTYPE", "Rig", "RigBatch", "intrinsics", "look_at_rotation", "make_rig", "UNDISTORT_TOLERANCE",
-           "UndistortError", "distort", "nearest_pixel", "normalised_to_pixels", "perspective", "pixel_rays",
-           "pixels_to_normalised", "project", "project_coordinates", "safe_depth", "to_camera", "undistort"]
+           "UndistortError", "distort", "nearest_pixel", "normalised_to_pixels", "perspective", "pixel_coordinates",
+           "pixel_rays", "pixels_to_normalised", "project", "project_coordinates", "safe_depth", "to_camera",
+           "undistort"]

@@ -136,10 +136,11 @@ def _check_undistorted(xy: torch.Tensor, xy_distorted: torch.Tensor, dist: torch
 
 def normalised_to_pixels(xy: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Pixel coordinates ``(*, N, 2)`` of (distorted) normalised coordinates ``(*, N, 2)``; ``K`` ``(*, 3, 3)``."""
-    return torch.stack(_pixel_coordinates(xy, K), -1)
+    return torch.stack(pixel_coordinates(xy, K), -1)
 
 
-def _pixel_coordinates(xy: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def pixel_coordinates(xy: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`normalised_to_pixels` as two tensors ``u``, ``v`` ``(*, N)`` (no stacking, for hot loops)."""
     u = K[..., 0, 0, None] * xy[..., 0] + K[..., 0, 1, None] * xy[..., 1] + K[..., 0, 2, None]
     v = K[..., 1, 1, None] * xy[..., 1] + K[..., 1, 2, None]
     return u, v
@@ -177,7 +178,7 @@ def project_coordinates(points: torch.Tensor, rigs: RigBatch) -> tuple[torch.Ten
     xy = perspective(cam)
     if rigs.has_distortion:  # zero coefficients map every finite point to itself: skip the work
         xy = distort(xy, rigs.dist)
-    u, v = _pixel_coordinates(xy, rigs.K)
+    u, v = pixel_coordinates(xy, rigs.K)
     return u, v, cam[..., 2]
 
 

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import torch
 
-from torchcap.cameras import DTYPE, Rig, pixel_rays
+from torchcap.cameras import DTYPE, Rig, perspective, pixel_coordinates, pixel_rays
 from torchcap.errors import TorchcapError
 
 TILE = 16
@@ -43,8 +43,7 @@ def normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
     """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre (a camera's rays; computed once per
     rig by :func:`torchcap.bodies.simple.silhouettes.render` and passed to every pass)."""
     _, d_world = pixel_rays(rig, camera)
-    d_cam = d_world @ rig.R[camera].T
-    return d_cam[..., :2] / d_cam[..., 2:]
+    return perspective(d_world @ rig.R[camera].T)
 
 
 def _tiles(q: torch.Tensor):
@@ -84,8 +83,7 @@ def _boxes_pass(out: torch.Tensor, tri: torch.Tensor, q_flat: torch.Tensor, K: t
     """Without lens distortion pixels are an affine image of the normalised plane, so each triangle need only
     test the pixels of its own bounding box (widened by a pixel against rounding) with the same predicate.
     ``keep`` ``(T, F)``: the triangles to test (default all)."""
-    u = K[0, 0] * tri[..., 0] + K[0, 1] * tri[..., 1] + K[0, 2]  # (T, F, 3)
-    v = K[1, 1] * tri[..., 1] + K[1, 2]
+    u, v = pixel_coordinates(tri, K)  # (T, F, 3) each
     u0 = (u.amin(-1).floor() - 1).clamp(0, w - 1).long()
     u1 = (u.amax(-1).ceil() + 1).clamp(0, w - 1).long()
     v0 = (v.amin(-1).floor() - 1).clamp(0, h - 1).long()
@@ -129,7 +127,7 @@ def render_mesh_camera(vertices: torch.Tensor, faces: torch.Tensor, rig: Rig, ca
     x_cam = vertices.to(DTYPE) @ rig.R[camera].T + rig.t[camera]  # (T, V, 3)
     if bool((x_cam[..., 2] <= 1e-9).any()):
         raise TorchcapError(f"camera {rig.names[camera]}: the mesh reaches behind the camera; cannot render it")
-    p = x_cam[..., :2] / x_cam[..., 2:]  # (T, V, 2)
+    p = perspective(x_cam)  # (T, V, 2)
     n_frames, n_faces = vertices.shape[0], faces.shape[0]
     out = torch.zeros(n_frames * h * w, dtype=torch.bool)
     tri = p[:, faces]  # (T, F, 3, 2)
