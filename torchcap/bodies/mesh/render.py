@@ -41,7 +41,7 @@ FRAMES_PER_PASS = 2
 
 def normalised_pixels(rig: Rig, camera: int) -> torch.Tensor:
     """``(H, W, 2)`` undistorted normalised coordinates of every pixel centre (a camera's rays; computed once per
-    rig by :func:`torchcap.bodies.simple.silhouettes.render` and passed to every pass)."""
+    rig by :func:`render_dummy` and passed to every pass)."""
     _, d_world = pixel_rays(rig, camera)
     return perspective(d_world @ rig.R[camera].T)
 
