@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from torchcap.fitting import FitConfig
+
 
 def frame_list(frames: list[int]) -> str:
     """``0, 6, ..., 36`` for a long list of frame numbers, all of them for a short one."""
@@ -22,3 +24,9 @@ def add_converged_fit(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-iterations", type=int, default=400, help="the fits' iteration cap (default: 400)")
     p.add_argument("--rel-tol", type=float, default=1e-5, help="the fits' stopping tolerance (default: 1e-5)")
     p.add_argument("--patience", type=int, default=30, help="the fits' stopping patience (default: 30)")
+
+
+def converged_fit(args: argparse.Namespace, objective: str = "paper") -> FitConfig:
+    """The fit config of :func:`add_converged_fit`'s arguments for one objective."""
+    return FitConfig(objective=objective, max_iterations=args.max_iterations, rel_tol=args.rel_tol,
+                     patience=args.patience)

@@ -13,7 +13,7 @@ import argparse
 import math
 
 import torch
-from _args import add_converged_fit, frame_list, positive_int
+from _args import add_converged_fit, converged_fit, frame_list, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.distances import nearest_surface
@@ -23,7 +23,7 @@ from torchcap.cameras import look_at_rotation, make_rig
 from torchcap.cameras.presets import DTYPE, box_corners, fit_focal, preset
 from torchcap.carving.carve import carve
 from torchcap.carving.grid import VoxelGrid
-from torchcap.fitting import FitConfig, fit, make_targets
+from torchcap.fitting import fit, make_targets
 from torchcap.io import select_frames
 from torchcap.metrics import part_errors, posture_error
 
@@ -71,8 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     walk = motion(args.motion, body)
     frames = select_frames(list(range(len(walk))), args.frames)[::args.every]
     poses = walk[frames]
-    config = FitConfig(objective="paper", max_iterations=args.max_iterations, rel_tol=args.rel_tol,
-                       patience=args.patience)
+    config = converged_fit(args)
     print("| rig | voxel (mm) | hull volume (m^3, mean) | centres nearest the arms (mean) | error after fitting from "
           f"the truth (mm), frames {frame_list(frames)} | mean | arms | legs |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")

@@ -23,7 +23,7 @@ subject's true initial heading (the first frame's parameter 3), the one prior ca
 import argparse
 
 import torch
-from _args import add_converged_fit, positive_int
+from _args import add_converged_fit, converged_fit, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.distances import bounding_radii, segment_sdf
@@ -87,8 +87,7 @@ def main(argv: list[str] | None = None) -> None:
     rig = preset(args.rig)
     sil = render(body, walk, rig)
     batch = RigBatch.stack([rig] * len(walk))
-    converged = FitConfig(objective="paper", max_iterations=args.max_iterations, rel_tol=args.rel_tol,
-                          patience=args.patience)
+    converged = converged_fit(args)
     true_volume = union_volume(body, walk)
     print(f"| voxel (mm) | hull | volume ratio (mean) | from the truth, every {ordinal(args.every)} frame: "
           "mean / max (mm) | tracked: mean / max (mm) | tracked, converged hard | D tracked hard / D from the truth "

@@ -9,7 +9,7 @@ a markdown table, one row per voxel size and objective: the posture error of eac
 
 import argparse
 
-from _args import add_converged_fit, frame_list, positive_int
+from _args import add_converged_fit, converged_fit, frame_list, positive_int
 
 from torchcap import RigBatch, SimpleDummy
 from torchcap.bodies.simple.motions import MOTIONS, motion
@@ -17,7 +17,7 @@ from torchcap.bodies.simple.silhouettes import render
 from torchcap.cameras.presets import preset
 from torchcap.carving.carve import carve
 from torchcap.carving.grid import VoxelGrid
-from torchcap.fitting import FitConfig, fit, make_targets
+from torchcap.fitting import fit, make_targets
 from torchcap.io import select_frames
 from torchcap.metrics import posture_error
 
@@ -41,8 +41,7 @@ def main(argv: list[str] | None = None) -> None:
     walk = motion(args.motion, body)
     frames = select_frames(list(range(len(walk))), args.frames)[::args.every]
     poses = walk[frames]
-    configs = [FitConfig(objective=objective, max_iterations=args.max_iterations, rel_tol=args.rel_tol,
-                         patience=args.patience) for objective in args.objectives]
+    configs = [converged_fit(args, objective) for objective in args.objectives]
     rig = preset(args.rig)
     sil = render(body, poses, rig)
     batch = RigBatch.stack([rig] * len(poses))
