@@ -140,7 +140,8 @@ def test_objective_gradients_finite_at_zero_pose_and_on_surfaces(walk, objective
 def test_capture_starts_from_standing_then_previous_result(walk):
     body, poses, rig, sil, hulls = walk
     frames = [make_targets([hulls[2 * f]]) for f in range(3)]
-    result = capture(body, iter(frames), heading=0.0, config=FitConfig(max_iterations=30, max_iterations_first=100))
+    result = capture(body, iter(frames), heading=0.0,
+                     config=FitConfig(max_iterations=30, max_iterations_first=100, tracking="paper"))
     expected0 = initial_posture(body, frames[0], 0.0)
     assert torch.equal(result.starts[0], expected0)
     assert torch.equal(result.starts[1], result.poses[0]) and torch.equal(result.starts[2], result.poses[1])
@@ -201,17 +202,27 @@ def test_capture_with_prediction_tracks_at_least_as_well(walk):
 
 def test_no_fit_reads_the_true_posture(tmp_path, capsys):
     """Guard: the fitting API takes no true posture, and the capture command ignores poses.csv."""
-    for fn in (fit, fit_candidates, capture, initial_posture, make_targets):
+    from torchcap.fitting import hypotheses
+    from torchcap.fitting.tracking import anchor_frame
+
+    for fn in (fit, fit_candidates, capture, initial_posture, make_targets, hypotheses.track, hypotheses.best_path,
+               hypotheses.limb_evidence, hypotheses.lost_limbs, anchor_frame):
         params = set(inspect.signature(fn).parameters)
         assert not params & {"true_poses", "truth", "poses_true", "gt"}
     layout = tmp_path / "walk"
     assert main(["render", "--motion", "walk", "--rig", "P1+top", "--out", str(layout), "--frames", "0:2"]) == 0
     argv = ["capture", "--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks"), "--voxel", "50",
             "--heading", "0", "--quiet"]
-    assert main(argv + ["--out", str(tmp_path / "a.csv")]) == 0
+    trackers = (["--tracking", "hypotheses"], ["--tracking", "hypotheses", "--direction", "both"],
+                ["--tracking", "paper"])
+    for k, tracking in enumerate(trackers):
+        assert main(argv + tracking + ["--out", str(tmp_path / f"a{k}.csv")]) == 0
     (layout / "poses.csv").write_text("garbage\n")  # a fit reading the truth would now fail or change
-    assert main(argv + ["--out", str(tmp_path / "b.csv")]) == 0
-    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+    for k, tracking in enumerate(trackers):
+        assert main(argv + tracking + ["--out", str(tmp_path / f"b{k}.csv")]) == 0
+        assert (tmp_path / f"a{k}.csv").read_text() == (tmp_path / f"b{k}.csv").read_text()
+    assert main(argv + ["--out", str(tmp_path / "a.csv")]) == 0  # the default: multi-hypothesis tracking
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "a0.csv").read_text()
     frames, fitted = read_poses(tmp_path / "a.csv")
     assert frames == [0, 1] and fitted.shape == (2, 32)
     truth = motion("walk")[:2]
@@ -290,6 +301,11 @@ def test_step_defaults_per_objective():
         ("a body without presets", "improved"): improved,
     }
     for (body, objective), values in expected.items():
+        resolved = FitConfig(objective=objective, tracking="paper").resolved(body)
+        assert {k: getattr(resolved, k) for k in values} == values, (body, objective)
+    # the multi-hypothesis tracker's own row: the simple dummy's paper objective predicts, at a constant step
+    hypotheses = {**expected, ("simple", "paper"): {**plain, "predict": True, "lr_decay": 1.0, "max_iterations": 200}}
+    for (body, objective), values in hypotheses.items():
         resolved = FitConfig(objective=objective).resolved(body)
         assert {k: getattr(resolved, k) for k in values} == values, (body, objective)
     assert FitConfig(objective="paper", lr=0.003).resolved().lr == 0.003

@@ -296,6 +296,7 @@ frames = "0:9"
 [fit]
 max_iterations = 40
 max_iterations_first = 120
+window = 3  # the gymnastics' checkpoints come every three frames
 [run]
 rows_per_task = 1  # one fit per motion (no joint batch): the walk is written before the gymnastics starts
 """
@@ -375,12 +376,14 @@ def test_joint_batches_give_each_motion_its_own_numbers(tmp_path, body):
             assert table[cols].equals(alone[cols]), (body, unit.objective, task.motion)
 
 
-def test_joint_unit_resumes_from_its_checkpoint(tmp_path):
+@pytest.mark.parametrize("tracking", ['tracking = "paper"', 'window = 2'])
+def test_joint_unit_resumes_from_its_checkpoint(tmp_path, tracking):
     """A joint unit cut short after two frames continues from its checkpoint with the numbers of a run that was
-    not interrupted."""
+    not interrupted: with the paper's tracker every frame is final, with the multi-hypothesis tracker every
+    decision (``window``) is."""
     from torchcap.sweep import fit_unit, plan, prepare_task, units_of
 
-    config = load_config(write(tmp_path, JOINT.replace('"paper", "axis"', '"paper"')))
+    config = load_config(write(tmp_path, JOINT.replace('"paper", "axis"', '"paper"') + tracking + "\n"))
     tasks = plan(config)
     prepared = [prepare_task(config, t) for t in tasks]
     unit = units_of(config, tasks)[0]

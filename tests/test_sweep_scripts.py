@@ -41,7 +41,8 @@ def table_rows(text: str) -> list[list[str]]:
 
 def test_every_script_is_here():
     assert SCRIPTS == ["bias_dense_rig.py", "exact_voxelization.py", "fit_from_truth.py", "lattice_offsets.py",
-                       "limb_widths.py", "open3d_side_by_side.py", "weights_floor.py", "weights_sweep.py"]
+                       "limb_widths.py", "open3d_side_by_side.py", "rig_stability.py", "weights_floor.py",
+                       "weights_sweep.py"]
 
 
 @pytest.mark.parametrize("name", SCRIPTS)
@@ -54,6 +55,21 @@ def test_script_imports_and_answers_help(name, monkeypatch, capsys):
     assert exit_.value.code == 0
     out = capsys.readouterr().out
     assert out.startswith("usage: ") and f"python diagnostics/{name}" in out  # the docstring says how to run it
+
+
+def test_rig_stability_moves_every_camera_by_the_shift_and_tabulates(capsys):
+    script = load("rig_stability.py")
+    rig = preset("TRI")
+    shifted = script.moved(rig, 0.01, torch.Generator().manual_seed(0))
+    centre = lambda r: -torch.einsum("cji,cj->ci", r.R, r.t)  # noqa: E731
+    assert torch.allclose((centre(shifted) - centre(rig)).norm(dim=-1), torch.full((3,), 0.01, dtype=torch.float64))
+    assert torch.equal(shifted.R, rig.R) and torch.equal(shifted.K, rig.K)
+    out = script.main(["--rigs", "TRI", "--perturbations", "2", "--voxel-mm", "100", "--frames", "0:2",
+                       "--objectives", "paper", "--tracking", "paper"])
+    rows = table_rows(capsys.readouterr().out)
+    assert [row[:3] for row in rows] == [["TRI", "paper", "paper"]] and len(out["TRI", "paper", "paper"]) == 3
+    means = out["TRI", "paper", "paper"]
+    assert rows[0][5] == f"{max(means[1:]) - min(means[1:]):.2f}"
 
 
 def test_limb_widths_runs(capsys):

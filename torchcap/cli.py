@@ -198,7 +198,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from torchcap.fitting import FitConfig, capture, make_targets, objective
     from torchcap.io import read_masks
 
-    config = FitConfig(objective=args.objective)
+    config = FitConfig(objective=args.objective, tracking=args.tracking, direction=args.direction)
     config.validate()
     needs_silhouettes = objective(args.objective).needs_silhouettes
     grid, rig0, masks_dir, frames, rigs = _read_layout(args)
@@ -231,19 +231,29 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
         result = capture(body, targets(), math.radians(args.heading), config, progress=write)
     its = result.iterations.double().mean()
+    recoveries = int(result.recoveries.sum()) if result.recoveries is not None else 0
     print(f"captured {len(frames)} frames with objective {args.objective} at {args.voxel:g} mm: "
-          f"{sum(result.fit_ms) / len(frames):.0f} ms and {its:.0f} iterations per frame; wrote {out}")
+          f"{sum(result.fit_ms) / len(frames):.0f} ms and {its:.0f} iterations per frame, {recoveries} lost limbs "
+          f"recovered; wrote {out}")
     return 0
 
 
 def _add_capture(sub) -> None:
     from torchcap.fitting import objective_names
+    from torchcap.fitting.config import DIRECTIONS, TRACKERS
 
     p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
     p.add_argument("--objective", choices=objective_names(), default="paper")
+    p.add_argument("--tracking", choices=TRACKERS, default="hypotheses",
+                   help="hypotheses: several postures per frame, lost limbs re-fitted, the path decided over the "
+                        "sequence (frames are written once decided); paper: the paper's procedure, one posture, "
+                        "each frame from the last (default: hypotheses)")
+    p.add_argument("--direction", choices=DIRECTIONS, default="forward",
+                   help="both: start at the frame whose hull spreads furthest and track forwards and backwards "
+                        "(default: forward)")
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
     _add_body_argument(p)

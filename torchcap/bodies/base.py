@@ -21,7 +21,8 @@ What a subclass implements (abstract below):
 
 The rest have defaults that a body may override: :meth:`clamp`, :meth:`part_errors` and
 :meth:`posture_error` (the paper's section 4.2 measures over segment axes), :meth:`first_frame_starts`,
-:meth:`heading`, :meth:`posed_mesh`.
+:attr:`limbs` (the alternative limb configurations the tracker tries, :class:`Limb`), :meth:`heading`,
+:meth:`posed_mesh`.
 """
 
 from __future__ import annotations
@@ -31,6 +32,30 @@ from dataclasses import dataclass, fields
 from typing import ClassVar, Self
 
 import torch
+
+
+@dataclass(frozen=True)
+class Limb:
+    """A chain of segments whose folding a hull can leave ambiguous, and the configurations a tracker tries.
+
+    Attributes:
+        name: e.g. ``"right arm"``.
+        segments: indices of its segments (their surface tells whether the limb is lost).
+        parameters: indices of the posture parameters that place it.
+        configurations: ``(K, len(parameters))`` alternative values of those parameters (forward and back,
+            bent and straight, abducted or not), each a start the tracker fits from.
+    """
+
+    name: str
+    segments: tuple[int, ...]
+    parameters: tuple[int, ...]
+    configurations: torch.Tensor
+
+    def apply(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` postures to ``(K, B, P)``: each with the limb in each configuration, the rest kept."""
+        out = poses[None].repeat(len(self.configurations), 1, 1)
+        out[:, :, list(self.parameters)] = self.configurations.to(poses.dtype)[:, None]
+        return out
 
 
 @dataclass
@@ -186,6 +211,12 @@ class Body(abc.ABC):
     def first_frame_starts(self, start: torch.Tensor) -> list[torch.Tensor]:
         """Further ``(B, P)`` starts of a capture's first frame besides ``start`` (the standing posture)."""
         return []
+
+    @property
+    def limbs(self) -> tuple[Limb, ...]:
+        """The limbs whose alternative foldings the multi-hypothesis tracker tries (none: it tracks the
+        hypotheses of the first frame's starts only)."""
+        return ()
 
     # --- errors -------------------------------------------------------------------------------
     @abc.abstractmethod

@@ -8,6 +8,10 @@ import torch
 
 from torchcap.errors import TorchcapError
 
+TRACKERS = ("hypotheses", "paper")
+RECOVERIES = ("surface", "hull", "off")
+DIRECTIONS = ("forward", "both")
+
 
 @dataclass
 class FitConfig:
@@ -51,13 +55,40 @@ class FitConfig:
     same batch) and the fit with the lower objective is kept. None: the preset's."""
     dtype: torch.dtype = torch.float32
     """Working precision of the fit."""
+    tracking: str = "hypotheses"
+    """``"hypotheses"``: several postures per row, lost limbs re-fitted, a path chosen over the frames
+    (:mod:`torchcap.fitting.hypotheses`); ``"paper"``: the paper's procedure, one posture per row, each frame
+    started from the last."""
+    hypotheses: int = 4
+    """At most this many postures per row (``tracking = "hypotheses"``)."""
+    margin: float = 0.05
+    """A posture whose objective is within this fraction of its row's best is kept as a hypothesis; one that
+    stays further behind for ``prune_frames`` frames is dropped."""
+    prune_frames: int = 3
+    """Frames a hypothesis may stay more than ``margin`` behind before it is dropped."""
+    window: int = 0
+    """Frames per decision: each row's path is chosen every ``window`` frames (0: once, over the sequence);
+    results are reported when decided."""
+    smoothness: float = 1.0
+    """Weight of the motion term of the path: a mean end-point move of 5 cm between frames costs this times the
+    frame's objective."""
+    direction: str = "forward"
+    """``"forward"`` tracks from frame 0; ``"both"`` starts at the frame whose hull spreads furthest from its
+    vertical axis (:func:`torchcap.fitting.tracking.anchor_frame`) and tracks forwards and backwards from there
+    (every frame's targets are held until the end; a resumed capture goes forwards)."""
+    recovery: str = "surface"
+    """When a limb is re-fitted from its alternative configurations: ``"surface"``, when part of its surface
+    lies outside the hull; ``"hull"``, also when the hull near it that no segment explains grows (more
+    recoveries, at about twice the fit time on the run); ``"off"``."""
+    lost_fraction: float = 0.3
+    """A limb is lost when more than this fraction of one of its segments' surface lies outside the hull."""
 
     def resolved(self, body: str = "simple") -> FitConfig:
         """This config with the objective's defaults on ``body`` (a body's name) filled in, validated."""
         from torchcap.fitting.objectives import get
 
         self.validate()
-        own = get(self.objective).settings(body)
+        own = get(self.objective).settings(body, self.tracking)
         return replace(self, **{k: v for k, v in own.items() if getattr(self, k) is None})
 
     def validate(self) -> None:
@@ -68,6 +99,20 @@ class FitConfig:
             raise TorchcapError("lr_decay must be in (0, 1]")
         if self.weights is not None and (len(self.weights) == 0 or any(not (w > 0) for w in self.weights)):
             raise TorchcapError("weights must be positive numbers, one per segment")
+        if self.tracking not in TRACKERS:
+            raise TorchcapError(f"unknown tracking {self.tracking!r}; choose one of: {', '.join(TRACKERS)}")
+        if not self.margin >= 0:
+            raise TorchcapError("margin must be zero or positive")
+        if self.direction not in DIRECTIONS:
+            raise TorchcapError(f"unknown direction {self.direction!r}; choose one of: {', '.join(DIRECTIONS)}")
+        if self.recovery not in RECOVERIES:
+            raise TorchcapError(f"unknown recovery {self.recovery!r}; choose one of: {', '.join(RECOVERIES)}")
+        if not 0 < self.lost_fraction < 1:
+            raise TorchcapError("lost_fraction must be between 0 and 1")
+        if not self.smoothness >= 0:
+            raise TorchcapError("smoothness must be zero or positive")
+        if int(self.window) < 0:
+            raise TorchcapError("window must be 0 (the whole sequence) or a number of frames")
         for name in ("containment_weight", "containment_huber_m"):
             value = getattr(self, name)
             if value is not None and not value >= 0:
@@ -76,6 +121,6 @@ class FitConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise TorchcapError(f"{name} must be positive")
-        for name in ("max_iterations", "max_iterations_first", "patience"):
+        for name in ("max_iterations", "max_iterations_first", "patience", "hypotheses", "prune_frames"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise TorchcapError(f"{name} must be at least 1")

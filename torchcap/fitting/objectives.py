@@ -230,9 +230,9 @@ class Objective:
     cost: ClassVar[float] = 1.0
     """Relative cost where the presets have none."""
 
-    def settings(self, body: str) -> dict:
-        """Its default FitConfig settings on ``body`` (:func:`torchcap.fitting.presets.settings`)."""
-        return presets.settings(body, self.name, self.defaults)
+    def settings(self, body: str, tracking: str = "hypotheses") -> dict:
+        """Its default FitConfig settings on ``body`` with ``tracking`` (:func:`torchcap.fitting.presets.settings`)."""
+        return presets.settings(body, self.name, self.defaults, tracking)
 
     def relative_cost(self, body: str) -> float:
         return presets.relative_cost(body, self.name, self.cost)

@@ -27,6 +27,8 @@ class FitResult:
     objective_D: torch.Tensor  # (B,) the paper's D (sum over centres) at the result
     iterations: torch.Tensor  # (B,) steps taken by each row
     loss: torch.Tensor  # (B,) the minimised per-row objective at the result
+    recoveries: torch.Tensor | None = None  # (B,) long: a lost limb re-fitted at this frame (tracking only)
+    hypotheses: torch.Tensor | None = None  # (B,) long: postures the row kept at this frame (tracking only)
 
 
 @contextmanager

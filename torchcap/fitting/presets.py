@@ -42,11 +42,24 @@ PRESETS: dict[tuple[str, str], Preset] = {
 }
 
 
-def settings(body: str, objective: str, own: dict | None = None) -> dict:
+# With the multi-hypothesis tracker (``tracking = "hypotheses"``) the paper objective tracks from the prediction
+# too, with a constant step and a later cap: the run and the gymnastics move faster than the walk, and a decaying
+# step stopped those fits short of the minimum the hull has (docs/accuracy.md#tracking). ``tracking = "paper"``
+# keeps the rows above, the paper's procedure.
+HYPOTHESES: dict[tuple[str, str], dict] = {
+    ("simple", "paper"): {"predict": True, "lr_decay": 1.0, "max_iterations": 200},
+}
+
+
+def settings(body: str, objective: str, own: dict | None = None, tracking: str = "hypotheses") -> dict:
     """The defaults of ``objective`` on ``body``: the objective's row (where the table has none, the paper
-    objective's plain settings updated by ``own``, the objective's own defaults) updated by the body's row."""
+    objective's plain settings updated by ``own``, the objective's own defaults) updated by the body's row, and
+    with ``tracking = "hypotheses"`` by that tracker's row (:data:`HYPOTHESES`)."""
     base = PRESETS[("*", objective)].settings if ("*", objective) in PRESETS else {**_PLAIN, **(own or {})}
-    return {**base, **PRESETS.get((body, objective), Preset()).settings}
+    out = {**base, **PRESETS.get((body, objective), Preset()).settings}
+    if tracking == "hypotheses":
+        out.update(HYPOTHESES.get((body, objective), {}))
+    return out
 
 
 def relative_cost(body: str, objective: str, own: float = 1.0) -> float:

@@ -1,6 +1,8 @@
 """Motion capture (section 3.5): track a sequence frame by frame, every row of a batch at once.
 
-Frame 0 starts from the standing posture placed at the hull's centroid with the subject's initial
+Two trackers (``FitConfig.tracking``): ``"hypotheses"`` (the default, :mod:`torchcap.fitting.hypotheses`)
+keeps several postures per row and decides a path over the frames; ``"paper"`` is the paper's procedure,
+described here. Frame 0 starts from the standing posture placed at the hull's centroid with the subject's initial
 heading (and from the body's further first-frame starts); every later frame starts from the previous
 frame's result. With ``predict`` a tracked frame is fitted, in the same batch, from the constant-velocity
 prediction ``2 x[t-1] - x[t-2]`` too, and each row keeps the fit with the lower objective. Nothing here
@@ -16,7 +18,8 @@ import torch
 
 from torchcap.errors import TorchcapError
 from torchcap.fitting.config import FitConfig
-from torchcap.fitting.optimiser import fit_candidates
+from torchcap.fitting.hypotheses import Hypothesis, Tracked, track
+from torchcap.fitting.optimiser import FitResult, fit_candidates
 from torchcap.fitting.targets import FitTargets, hull_centroid
 
 
@@ -63,12 +66,15 @@ class CaptureResult:
     poses: torch.Tensor  # (T, B, P)
     starts: torch.Tensor  # (T, B, P): the posture each frame's fit started from
     objective_D: torch.Tensor  # (T, B)
-    iterations: torch.Tensor  # (T, B)
+    iterations: torch.Tensor  # (T, B) steps of all the row's fits at the frame (its cost)
     fit_ms: list[float] = field(default_factory=list)  # (T,) wall time of each frame's batched fit
+    recoveries: torch.Tensor | None = None  # (T, B) long: 1 where the chosen posture re-fitted a lost limb
+    hypotheses: torch.Tensor | None = None  # (T, B) long: postures the row kept at the frame
 
 
 def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=None,
-            previous: torch.Tensor | None = None, before: torch.Tensor | None = None) -> CaptureResult:
+            previous: torch.Tensor | None = None, before: torch.Tensor | None = None,
+            checkpoint=None) -> CaptureResult:
     """Track a sequence: ``frames`` yields the :class:`FitTargets` of frames 0, 1, ... (rows aligned).
 
     The rows may be sequences of different lengths (several motions in one batch): a frame is then yielded as
@@ -85,10 +91,15 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
         progress: optional callable ``(frame_index, result: FitResult, fit_ms) -> None`` run after each
             frame (the command line writes each frame's result as soon as it exists); ``result`` holds the
             frame's rows only.
+        checkpoint: optional callable ``() -> None`` run whenever every frame reported so far is final and the
+            capture could go on from the last two alone (``previous``, ``before``): after every frame with
+            ``tracking = "paper"``, after every decision (``window``) with ``"hypotheses"``.
         previous: ``(B, P)`` fitted postures of the frame before the first one yielded, to continue an
             interrupted capture; None starts from the standing posture (frame 0).
         before: the fitted postures of the frame before ``previous`` (for ``config.predict``).
     """
+    if config.resolved(body.name).tracking == "hypotheses":
+        return _capture_hypotheses(body, frames, heading, config, progress, previous, before, checkpoint)
     poses, starts, Ds, its, ms = [], [], [], [], []
     held = None if previous is None else torch.arange(previous.shape[0])  # the rows of the frame before
     for t, item in enumerate(frames):
@@ -120,9 +131,103 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
         before, previous, held = previous, frame["poses"], rows
         if progress is not None:
             progress(t, result, ms[-1])
+        if checkpoint is not None:
+            checkpoint()
     if not poses:
         raise TorchcapError("capture got no frames")
-    return CaptureResult(torch.stack(poses), torch.stack(starts), torch.stack(Ds), torch.stack(its), ms)
+    stacked = torch.stack(its)
+    return CaptureResult(torch.stack(poses), torch.stack(starts), torch.stack(Ds), stacked, ms,
+                         torch.zeros_like(stacked), torch.ones_like(stacked))
+
+
+def _capture_hypotheses(body, frames, heading, config: FitConfig, progress, previous, before,
+                        checkpoint) -> CaptureResult:
+    """:func:`capture` with the multi-hypothesis tracker (:func:`torchcap.fitting.hypotheses.track`)."""
+    config = config.resolved(body.name)
+    size: list[int] = []  # the batch's rows, known at the first frame
+
+    def checked():
+        held = None if previous is None else torch.arange(previous.shape[0])
+        for item in frames:
+            rows, targets = item if isinstance(item, tuple) else (None, item)
+            if rows is None:
+                rows = held if held is not None else torch.arange(targets.valid.shape[0])
+            rows = torch.as_tensor(rows, dtype=torch.long)
+            _check_rows(rows, held, targets.valid.shape[0])
+            if not size:
+                size.append(len(rows) if previous is None else previous.shape[0])
+            held = rows
+            yield rows, targets
+
+    def initial(targets, rows):
+        h = heading[torch.tensor(rows)] if isinstance(heading, torch.Tensor) else heading
+        start = initial_posture(body, targets, h)
+        return _candidates(body, start, None, None, config)
+
+    seeds = None
+    if previous is not None:
+        seeds = {r: Hypothesis(previous[r].to(torch.float64), None if before is None else before[r].to(torch.float64))
+                 for r in range(previous.shape[0])}
+    items = checked()
+    first = next(items, None)
+    if first is None:
+        raise TorchcapError("capture got no frames")
+    if config.direction == "both" and previous is None:
+        return _both_directions(body, [first, *items], initial, config, size[0], progress, checkpoint)
+    return _result(track(body, _chain(first, items), initial, config, size[0], progress, seeds, checkpoint))
+
+
+def _result(out: Tracked) -> CaptureResult:
+    return CaptureResult(torch.stack(out.poses), torch.stack(out.starts), torch.stack(out.D),
+                         torch.stack(out.iterations), out.fit_ms, torch.stack(out.recoveries),
+                         torch.stack(out.hypotheses))
+
+
+def anchor_frame(frames: list[tuple[torch.Tensor, FitTargets]]) -> int:
+    """The frame, among those that hold every row, whose hulls spread furthest from their vertical axis: the
+    root mean square horizontal distance of the boundary centres from their centroid, over each row's median
+    over those frames, averaged over the rows (limbs held away from the trunk are the least ambiguous)."""
+    n = frames[0][0].shape[0]
+    spans = []
+    for rows, targets in frames:
+        if len(rows) < n:
+            break
+        w = targets.valid.to(torch.float64)
+        xy = targets.points[..., :2]
+        centre = (xy * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp_min(1)
+        spans.append((((xy - centre[:, None]) ** 2).sum(-1) * w).sum(1).div(w.sum(1).clamp_min(1)).sqrt())
+    spread = torch.stack(spans)  # (T', B)
+    return int((spread / spread.median(0).values.clamp_min(1e-9)).mean(1).argmax())
+
+
+def _both_directions(body, frames: list, initial, config: FitConfig, size: int, progress,
+                     checkpoint) -> CaptureResult:
+    """Track forwards from :func:`anchor_frame` to the end, then backwards from it to frame 0 (seeded with the
+    anchor's decided posture, the frame after it giving the reversed prediction); frames are reported in order
+    once both passes are done."""
+    anchor = anchor_frame(frames)
+    ahead = track(body, frames[anchor:], initial, config, size)
+    if anchor == 0:
+        out = ahead
+    else:
+        after = ahead.poses[1] if len(ahead.poses) > 1 else None
+        seeds = {r: Hypothesis(ahead.poses[0][r], None if after is None else after[r])
+                 for r in frames[anchor][0].tolist()}
+        back = track(body, [frames[t] for t in range(anchor - 1, -1, -1)], initial, config, size, seeds=seeds)
+        out = Tracked(**{k: getattr(back, k)[::-1] + getattr(ahead, k) for k in Tracked.__dataclass_fields__})
+    if progress is not None:
+        for t, (rows, _) in enumerate(frames):
+            progress(t, FitResult(out.poses[t][rows], out.D[t][rows], out.iterations[t][rows],
+                                  torch.full((len(rows),), float("nan"), dtype=torch.float64),
+                                  out.recoveries[t][rows], out.hypotheses[t][rows]), out.fit_ms[t])
+    if checkpoint is not None:
+        checkpoint()
+    return _result(out)
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
 
 
 def _check_rows(rows: torch.Tensor, held: torch.Tensor | None, n_targets: int) -> None:

@@ -21,6 +21,7 @@ import torch
 from torchcap import bodies
 from torchcap.bodies import motion_length, segment_names
 from torchcap.errors import TorchcapError
+from torchcap.fitting.config import FitConfig
 from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
 from torchcap.report.summary import error_column, summary_table
 from torchcap.sweep.config import SweepConfig
@@ -102,6 +103,13 @@ def _md_table(header: list[str], rows: list[list[str]]) -> list[str]:
             + ["| " + " | ".join(r) + " |" for r in rows])
 
 
+_TRACKING = {
+    "hypotheses": "Tracking keeps several postures per row where a limb's folding is ambiguous, re-fits limbs that "
+                  "leave the hull and chooses each row's path over the sequence (`torchcap.fitting.hypotheses`). ",
+    "paper": "Tracking is the paper's procedure: one posture per row, each frame started from the last result. ",
+}
+
+
 def write_report(out: str | Path) -> Path:
     """Write ``out/report.md`` and its figures; returns the report's path."""
     out = Path(out)
@@ -115,7 +123,9 @@ def write_report(out: str | Path) -> Path:
              f"(body `{body_name}`; motions {', '.join(config.get('motions', []))}; "
              f"rigs {', '.join(config.get('rigs', []))}; voxels "
              f"{', '.join(f'{v:g}' for v in config.get('voxel_mm', []))} mm; objectives "
-             f"{', '.join(config.get('fit', {}).get('objective', ['paper']))}). "
+             f"{', '.join(config.get('fit', {}).get('objective', ['paper']))}; tracking "
+             f"`{config.get('fit', {}).get('tracking', FitConfig.tracking)}`). "
+             + _TRACKING[config.get("fit", {}).get("tracking", FitConfig.tracking)]
              + body.error_description
              + ("Fits see each hull's component of largest volume, as the paper's tracker does (section 3.3). "
                 if config.get("components", SweepConfig.components) == "connected"
@@ -335,7 +345,12 @@ def _times_section(wide):
     rows = []
     for (m, r, v, o), g in wide.groupby(["motion", "rig", "voxel_mm", "objective"], sort=False):
         rows.append([m, _label(r, float(v)), o, f"{g['render_ms'].mean():.1f}", f"{g['carve_ms'].mean():.1f}",
-                     f"{g['fit_ms'].median():.0f}", f"{g['iterations'].mean():.0f}"])
+                     f"{g['fit_ms'].median():.0f}", f"{g['iterations'].mean():.0f}",
+                     f"{g['hypotheses'].mean():.2f}" if "hypotheses" in g else "-",
+                     f"{int(g['recoveries'].sum())}" if "recoveries" in g else "-"])
     return (["## Times", "", "Milliseconds per frame of one row, amortised over the batch the row ran in "
-             "(render per rig, carve per rig and voxel size, fit per row); fit is the median over frames.", ""]
-            + _md_table(["motion", "rig, voxel", "objective", "render", "carve", "fit", "iterations"], rows) + [""])
+             "(render per rig, carve per rig and voxel size, fit per row); fit is the median over frames. Iterations "
+             "count the steps of all of a row's fits at a frame; hypotheses are the postures the tracker kept per "
+             "frame (mean), recoveries the frames at which a lost limb's re-fit made the chosen path.", ""]
+            + _md_table(["motion", "rig, voxel", "objective", "render", "carve", "fit", "iterations", "hypotheses",
+                         "recoveries"], rows) + [""])

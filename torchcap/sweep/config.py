@@ -221,7 +221,11 @@ def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, 
                     or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value)):
                 _fail(where, "fit.weights", f"must be {n_segments} numbers, one per segment of the body, got {value!r}")
             value = [float(w) for w in value]
-        elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment"):
+        elif key in ("tracking", "direction", "recovery"):
+            if not isinstance(value, str):
+                _fail(where, f"fit.{key}", f"must be a name in quotes, got {value!r}")
+        elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment", "hypotheses",
+                     "prune_frames", "window"):
             if not isinstance(value, int) or isinstance(value, bool):
                 _fail(where, f"fit.{key}", f"must be a whole number, got {value!r}")
         elif key == "predict":

@@ -166,7 +166,8 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     """Batched capture of every group of the unit's tasks with its objective, checkpointed per frame. The
     rows are the tasks' groups in order; a task's rows leave the batch after its last frame.
 
-    Returns, per task, ``poses (T, B, 32)``, ``D (T, B)``, ``iterations (T, B)`` of its ``B`` rows and its
+    Returns, per task, ``poses (T, B, 32)``, ``D (T, B)``, ``iterations``, ``recoveries`` and ``hypotheses``
+    ``(T, B)`` of its ``B`` rows and its
     ``fit_ms (T,)``, the batch's wall time per frame divided by the rows in the batch.
     """
     from torchcap.bodies import initial_heading
@@ -183,7 +184,8 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     live = [[i for i in range(len(tasks)) if lengths[i] > f] for f in range(n_frames)]  # the tasks at each frame
     rows = [torch.cat([torch.arange(starts[i], starts[i] + sizes[i]) for i in ids]) for ids in live]
     path = None
-    empty: dict[str, list] = {"poses": [], "D": [], "iterations": [], "fit_ms": []}
+    empty: dict[str, list] = {"poses": [], "D": [], "iterations": [], "recoveries": [], "hypotheses": [],
+                              "fit_ms": []}
     state = empty
     if checkpoints is not None and Path(checkpoints).is_dir():
         path = Path(checkpoints) / f"{unit.key(config)}.pt"
@@ -191,6 +193,8 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
             try:
                 state = torch.load(path, weights_only=True)
             except Exception:  # unreadable (cut short): the unit starts again
+                state = empty
+            if set(empty) - set(state):  # written by an older torchcap: the unit starts again
                 state = empty
     done = len(state["poses"])
     if progress is not None and done:
@@ -208,20 +212,30 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
             view = [names.index((i, r)) for i in live[f] for r, _ in tasks[i].groups]
             yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False)
 
+    unsaved: list[int] = []  # rows of the frames recorded since the last checkpoint
+
     def record(t, result, ms):
         f = done + t
         full = {"poses": torch.full((sum(sizes), result.poses.shape[1]), float("nan"), dtype=result.poses.dtype),
                 "D": torch.full((sum(sizes),), float("nan"), dtype=result.objective_D.dtype),
-                "iterations": torch.zeros(sum(sizes), dtype=result.iterations.dtype)}
-        for key, value in (("poses", result.poses), ("D", result.objective_D), ("iterations", result.iterations)):
+                **{k: torch.zeros(sum(sizes), dtype=torch.long) for k in ("iterations", "recoveries", "hypotheses")}}
+        ones = torch.ones_like(result.iterations)
+        for key, value in (("poses", result.poses), ("D", result.objective_D), ("iterations", result.iterations),
+                           ("recoveries", ones * 0 if result.recoveries is None else result.recoveries),
+                           ("hypotheses", ones if result.hypotheses is None else result.hypotheses)):
             state[key].append(full[key].index_copy_(0, rows[f], value))
         state["fit_ms"].append(ms)
+        unsaved.append(len(live[f]))
+
+    def save():  # every frame recorded is final: a rerun goes on from here exactly; then the bar moves
         if path is not None:
             tmp = path.with_suffix(".tmp")
             torch.save(state, tmp)
             os.replace(tmp, path)
-        if progress is not None:
-            progress(len(live[f]))
+        while unsaved:
+            n = unsaved.pop(0)
+            if progress is not None:
+                progress(n)
 
     if done < n_frames:
         previous = state["poses"][-1] if done else None
@@ -229,12 +243,14 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
         heading = torch.cat([torch.full((sizes[i],), initial_heading(config.body, t.motion, p.frame_ids[0]),
                                         dtype=torch.float64) for i, (t, p) in enumerate(zip(tasks, prepared))])
         capture(body, targets(), heading, config.fit_config(objective), progress=record, previous=previous,
-                before=before)
+                before=before, checkpoint=save)
     out = []
     for i in range(len(tasks)):
         n, cols = lengths[i], slice(starts[i], starts[i] + sizes[i])
         out.append({"poses": torch.stack(state["poses"][:n])[:, cols], "D": torch.stack(state["D"][:n])[:, cols],
                     "iterations": torch.stack(state["iterations"][:n])[:, cols],
+                    "recoveries": torch.stack(state["recoveries"][:n])[:, cols],
+                    "hypotheses": torch.stack(state["hypotheses"][:n])[:, cols],
                     "fit_ms": [ms / len(rows[f]) for f, ms in enumerate(state["fit_ms"][:n])]})
     return out
 
@@ -258,7 +274,8 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
             "objective": objective, "frame": frame_ids,
             "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
             "posture_error_mm": errors["posture_error_mm"].numpy(), "objective_D": fitted["D"][:, b].numpy(),
-            "iterations": fitted["iterations"][:, b].numpy(),
+            "iterations": fitted["iterations"][:, b].numpy(), "recoveries": fitted["recoveries"][:, b].numpy(),
+            "hypotheses": fitted["hypotheses"][:, b].numpy(),
             "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
             "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
             "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],

@@ -27,8 +27,8 @@ from torchcap.sweep.plan import Task, frame_count
 
 #: Columns of results.csv every body has, in order (``objective`` names the fitting objective).
 RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame", "volume_ratio", "posture_error_mm",
-                  "objective_D", "iterations", "inner_voxels", "boundary_voxels", "hull_volume_m3", "true_volume_m3",
-                  "render_ms", "carve_ms", "fit_ms"]
+                  "objective_D", "iterations", "recoveries", "hypotheses", "inner_voxels", "boundary_voxels",
+                  "hull_volume_m3", "true_volume_m3", "render_ms", "carve_ms", "fit_ms"]
 
 
 def result_columns(body: str) -> list[str]:

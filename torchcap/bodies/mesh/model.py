@@ -507,6 +507,12 @@ class MeshDummy(Body):
 
         return MeshHullDistance(self, points, rows, homog, slots)
 
+    @property
+    def limbs(self):
+        from torchcap.bodies.limbs import humanoid_limbs
+
+        return humanoid_limbs(self.parameter_names(), self.segment_names)
+
     def first_frame_starts(self, start: torch.Tensor) -> list[torch.Tensor]:
         bent = start.clone()
         bent[:, list(FIRST_ELBOWS)] = FIRST_ELBOW_FLEX

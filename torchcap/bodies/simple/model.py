@@ -379,6 +379,12 @@ class SimpleDummy(torch.nn.Module, Body):
         return _surface_samples(self, dims, per_segment).clone()
 
     @property
+    def limbs(self):
+        from torchcap.bodies.limbs import humanoid_limbs
+
+        return humanoid_limbs(self.parameter_names(), self.segment_names)
+
+    @property
     def axis_radii(self) -> torch.Tensor:
         """``(14,)`` the segments' radii; the trunk's is its mean half width."""
         radii = self.radii.clone()
