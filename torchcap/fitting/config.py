@@ -70,8 +70,8 @@ class FitConfig:
     """Frames per decision: each row's path is chosen every ``window`` frames (0: once, over the sequence);
     results are reported when decided."""
     smoothness: float = 1.0
-    """Weight of the motion term of the path: a mean end-point move of 5 cm between frames costs this times the
-    frame's objective."""
+    """Weight of the motion term of the path: a mean squared acceleration of the segment end points of
+    (5 cm per frame squared)^2 costs this times the frame's best objective."""
     direction: str = "forward"
     """``"forward"`` tracks from frame 0; ``"both"`` starts at the frame whose hull spreads furthest from its
     vertical axis (:func:`torchcap.fitting.tracking.anchor_frame`) and tracks forwards and backwards from there

@@ -17,8 +17,9 @@ keeps, per row, up to ``config.hypotheses`` postures as extra rows of one batch:
 * **Pruning**: a hypothesis whose objective stays more than ``margin`` above its row's best for
   ``prune_frames`` frames in a row is dropped (one noisy frame does not drop it); at most ``hypotheses`` stay.
 * **Decision**: at the end of the sequence (or of every ``window`` frames) each row's path through the kept
-  postures minimises the sum of the frames' objectives plus ``smoothness`` times a motion term
-  (:func:`best_path`, a Viterbi pass), so frames where a limb is clear decide the frames where it is not.
+  postures minimises the sum of the frames' objectives plus ``smoothness`` times the limbs' acceleration
+  (:func:`best_path`, a second-order Viterbi pass), so frames where a limb is clear decide the frames where it is
+  not.
 
 Nothing here sees a true posture.
 """
@@ -259,7 +260,8 @@ def _probe(body, starts: list[torch.Tensor], rows: list[int], groups: list, targ
 def _first_frame(body, starts: torch.Tensor, targets: FitTargets, config: FitConfig,
                  local: list[int]) -> dict[int, tuple[list[State], int]]:
     """Every first-frame fit of the targets' rows ``local``: from the starts ``(K, R, P)`` (coarse stage), then
-    each limb in each configuration from the best of those (tracking stage). Index -> (states, steps)."""
+    each limb in each configuration from the best of those (:func:`_probe`); the fits within ``margin`` of the
+    best are the row's hypotheses. Index -> (states, steps)."""
     k, n = starts.shape[0], len(local)
     states, steps = _fit_states(body, [starts[i, j] for i in range(k) for j in range(n)], local * k, targets,
                                 config, first=True)
