@@ -5,9 +5,15 @@ Not part of torchcap or its tests, and it does not import torchcap; run it in an
 
     torchcap render --motion walk --rig P1+top --out /tmp/walk --frames 0:1
     python diagnostics/open3d_side_by_side.py /tmp/walk [--frame 0 --voxels-mm 50 35 20 --repeats 3]
+    # and the `torchcap carve` command on the same files, per frame, start-up excluded by differencing:
+    torchcap render --motion walk --rig P1+top --size 640 480 --out /tmp/walk640 --frames 0:24
+    python diagnostics/open3d_side_by_side.py /tmp/walk640 --voxels-mm 20 --frames 24 --torchcap torchcap
 
 It prints a markdown table, one row per voxel size: the median wall time of carving the studio's dense grid with
-every camera's silhouette of one frame (reading each mask included), and how many voxels Open3D kept. Open3D keeps
+every camera's silhouette of one frame (reading each mask included), and how many voxels Open3D kept. With
+``--frames N`` Open3D carves frames 0 to N-1 (a fresh grid each, as a user would) and the median per frame is
+printed; with ``--torchcap EXE`` the command ``EXE carve`` runs on the same folder for 1 and N frames, alternated
+``--repeats`` times, and its time per frame is the difference of the medians over N - 1. Open3D keeps
 a voxel when its projected centre falls on the silhouette, a different rule from the paper's vertex
 classification, so only the time is comparable. Masks are passed as float images (uint8 masks are misread by
 Open3D and carve everything away).
@@ -15,6 +21,7 @@ Open3D and carve everything away).
 
 import argparse
 import statistics
+import subprocess
 import time
 import tomllib
 from pathlib import Path
@@ -69,23 +76,51 @@ def carve_once(layout: Path, cams: list[dict], frame: int, voxel_size: float, bo
     return time.perf_counter() - start, len(grid.get_voxels())
 
 
+def command_ms_per_frame(exe: str, layout: Path, voxel_mm: float, frames: int, repeats: int) -> float:
+    """``exe carve`` on ``layout``'s first ``frames`` frames, per frame (ms), start-up excluded: the difference of
+    the median wall times of 1 and ``frames`` frames, the two alternated ``repeats`` times."""
+    times: dict[int, list[float]] = {1: [], frames: []}
+    for _ in range(repeats):
+        for n in times:
+            start = time.perf_counter()
+            subprocess.run([exe, "carve", "--calib", str(layout / "calibration.toml"), "--masks",
+                            str(layout / "masks"), "--voxel", f"{voxel_mm:g}", "--frames", f"0:{n}"],
+                           check=True, stdout=subprocess.DEVNULL)
+            times[n].append(time.perf_counter() - start)
+    return 1000 * (statistics.median(times[frames]) - statistics.median(times[1])) / (frames - 1)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("layout", type=Path, help="a `torchcap render` output folder (calibration.toml, masks/)")
     p.add_argument("--frame", type=int, default=0, help="frame number carved (default: 0)")
     p.add_argument("--voxels-mm", type=float, nargs="+", default=[50, 35, 20], help="voxel sizes (default: 50 35 20)")
     p.add_argument("--repeats", type=int, default=3, help="carves per voxel size; the median is printed (default: 3)")
+    p.add_argument("--frames", type=int, default=1, help="carve frames 0..N-1 from --frame on (default: 1)")
+    p.add_argument("--torchcap", metavar="EXE", help="also time the `EXE carve` command per frame (needs --frames > 1)")
     return p
 
 
 def main(argv: list[str] | None = None) -> None:
     args = parser().parse_args(argv)
     cams = cameras(args.layout)
-    print(f"| voxel (mm) | Open3D carve_silhouette, {len(cams)} cameras (ms, median of {args.repeats}) | voxels kept |")
-    print("| --- | --- | --- |")
+    if args.torchcap and args.frames < 2:
+        raise SystemExit("--torchcap needs --frames 2 or more (its start-up is excluded by differencing)")
+    frames = range(args.frame, args.frame + args.frames)
+    head = f"| voxel (mm) | Open3D carve_silhouette, {len(cams)} cameras (ms per frame, median) | voxels kept |"
+    rule = "| --- | --- | --- |"
+    if args.torchcap:
+        head += " torchcap carve command (ms per frame) | Open3D / torchcap |"
+        rule += " --- | --- |"
+    print(head + "\n" + rule)
     for mm in args.voxels_mm:
-        runs = [carve_once(args.layout, cams, args.frame, mm / 1000) for _ in range(args.repeats)]
-        print(f"| {mm:g} | {statistics.median(t for t, _ in runs) * 1000:.0f} | {runs[-1][1]} |", flush=True)
+        runs = [carve_once(args.layout, cams, f, mm / 1000) for _ in range(args.repeats) for f in frames]
+        open3d_ms = statistics.median(t for t, _ in runs) * 1000
+        line = f"| {mm:g} | {open3d_ms:.0f} | {runs[-1][1]} |"
+        if args.torchcap:
+            ours = command_ms_per_frame(args.torchcap, args.layout, mm, args.frames, args.repeats)
+            line += f" {ours:.1f} | {open3d_ms / ours:.0f} |"
+        print(line, flush=True)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from torchcap.cameras.presets import preset
 from torchcap.carving.carve import (
     Hull,
     attribute_inner,
+    attribute_inner_reference,
     boundary_components,
     carve,
     carve_reference,
@@ -121,6 +122,19 @@ def test_batch_of_views_and_grids_with_different_camera_counts():
         assert_same(hull, numpy_reference(masks[v], rigs[v], grids[g]))
 
 
+def test_grids_whose_lattices_overlap_carve_apart():
+    """Two grids of one view whose voxel indices cover the same cells (the same size, origins half a voxel apart):
+    each item's vertices are its own, as when carved alone."""
+    body = SimpleDummy()
+    rig = preset("P1+top")
+    sil = render(body, body.standing_pose()[None], rig)
+    grids = [VoxelGrid.from_bounds((-2.0, -2.0, 0.0, 2.0, 2.0, 2.2), 0.05),
+             VoxelGrid.from_bounds((-2.025, -2.025, -0.025, 1.975, 1.975, 2.175), 0.05)]
+    for together, grid in zip(carve(sil, rig.batch(), grids), grids, strict=True):
+        assert_same(together, carve(sil, rig.batch(), [grid])[0])
+        assert together.boundary_voxels > 100
+
+
 @pytest.mark.parametrize("voxel", [0.05, 0.035])
 def test_dummy_in_studio_equals_reference(voxel):
     body = SimpleDummy()
@@ -147,6 +161,7 @@ def test_random_batches_equal_reference(seed, n_views, distortion):
         stacked[v, :m.shape[0], :m.shape[1], :m.shape[2]] = m
     grids = [_random_grid(gen, 0.06 + 0.1 * float(torch.rand(1, generator=gen))) for _ in range(2)]
     items = [(v, int(torch.randint(0, 2, (1,), generator=gen))) for v in range(n_views)]
+    items = items + [(v, 1 - g) for v, g in reversed(items)]  # views out of order, and repeated
     for (v, g), hull in zip(items, carve(stacked, RigBatch.stack(rigs), grids, items), strict=True):
         assert_same(hull, numpy_reference(masks[v], rigs[v], grids[g]))
 
@@ -261,6 +276,93 @@ def test_components_and_connected_hull(tmp_path):
     # boundary components follow shared boundary faces: every voxel of one is face-reachable
     labels = hull.component_labels()
     assert labels.shape == (hull.boundary_voxels,)
+
+
+def reference_components(hull: Hull) -> list[int]:
+    """Boundary-voxel components by breadth-first search in Python: two voxels joined when face neighbours whose
+    shared face has 1 to 3 internal vertices; labels numbered by each component's first voxel (scipy's order)."""
+    index = [tuple(v) for v in hull.boundary_index.tolist()]
+    codes = hull.boundary_codes.tolist()
+    where = {v: n for n, v in enumerate(index)}
+    labels = [-1] * len(index)
+
+    def face_internal(code, axis, side):
+        return sum((code >> b) & 1 for b in range(8) if (b >> axis) & 1 == side)
+
+    count = 0
+    for start in range(len(index)):
+        if labels[start] >= 0:
+            continue
+        labels[start], queue = count, [start]
+        while queue:
+            n = queue.pop()
+            for axis, side in itertools.product(range(3), (0, 1)):
+                nb = list(index[n])
+                nb[axis] += 1 if side else -1
+                m = where.get(tuple(nb))
+                if m is not None and labels[m] < 0 and 0 < face_internal(codes[n], axis, side) < 4:
+                    labels[m] = count
+                    queue.append(m)
+        count += 1
+    return labels
+
+
+def reference_inner_labels(hull: Hull) -> list[int]:
+    """Each inner block's component by walking voxel by voxel along +x (then -x) from its first voxel through
+    a dense volume of the hull until a boundary voxel; -1 if the walk leaves the grid or meets an outer voxel."""
+    shape = hull.grid.shape
+    volume = np.full(shape, -2, dtype=np.int64)  # -2 outer, -1 inner, else a boundary voxel's label
+    volume[hull.inner_mask().numpy()] = -1
+    i, j, k = hull.boundary_index.T.numpy()
+    volume[i, j, k] = np.asarray(reference_components(hull), dtype=np.int64)
+    out = []
+    for lo in hull.inner_lo.tolist():
+        label = -1
+        for step in (1, -1):
+            x = lo[0]
+            while 0 <= x < shape[0] and volume[x, lo[1], lo[2]] == -1:
+                x += step
+            if 0 <= x < shape[0] and volume[x, lo[1], lo[2]] >= 0:
+                label = int(volume[x, lo[1], lo[2]])
+                break
+        out.append(label)
+    return out
+
+
+def _ball_masks(gen: torch.Generator, rig) -> torch.Tensor:
+    """``(C, H, W)`` silhouettes of 1 to 4 random balls in the 2 m box (so that the hull is not empty)."""
+    from torchcap.cameras import nearest_pixel, project
+
+    n = int(torch.randint(1, 5, (1,), generator=gen))
+    centres = torch.rand(n, 3, generator=gen, dtype=DTYPE) * 1.2 + torch.tensor([-0.6, -0.6, 0.4], dtype=DTYPE)
+    radii = 0.15 + 0.35 * torch.rand(n, generator=gen, dtype=DTYPE)
+    pts = torch.randn(n, 4000, 3, generator=gen, dtype=DTYPE)
+    pts = pts / pts.norm(dim=-1, keepdim=True) * torch.rand(n, 4000, 1, generator=gen, dtype=DTYPE) ** (1 / 3)
+    pts = (centres[:, None] + radii[:, None, None] * pts).reshape(-1, 3)
+    uv, depth = project(pts[None], rig.batch())
+    ij = nearest_pixel(uv[0])  # (C, N, 2)
+    masks = torch.zeros(len(rig), int(rig.sizes[:, 1].max()), int(rig.sizes[:, 0].max()), dtype=torch.bool)
+    for c in range(len(rig)):
+        w, h = (int(s) for s in rig.sizes[c])
+        ok = (depth[0, c] > 0) & (ij[c, :, 0] >= 0) & (ij[c, :, 0] < w) & (ij[c, :, 1] >= 0) & (ij[c, :, 1] < h)
+        masks[c, ij[c, ok, 1], ij[c, ok, 0]] = True
+    return masks
+
+
+@pytest.mark.parametrize("seed", range(24))
+def test_components_and_inner_labels_equal_the_references(seed):
+    """The boundary components (scipy's csgraph over the whole hull) and the inner blocks' components (one sorted
+    search) equal a breadth-first search and a voxel-by-voxel walk, on random hulls of several components."""
+    gen = torch.Generator().manual_seed(seed)
+    rig = random_rig(gen, int(torch.randint(2, 5, (1,), generator=gen)), distortion=seed % 4 == 0)
+    masks = _ball_masks(gen, rig) if seed % 4 else random_masks(gen, rig, "noise" if seed % 8 == 4 else "blobs")
+    grid = VoxelGrid.from_bounds((-1.0, -1.0, 0.0, 1.0, 1.0, 2.0), [0.04, 0.05, 0.07][seed % 3])
+    hull = carve(masks[None], rig.batch(), [grid])[0]
+    assert hull.component_labels().tolist() == reference_components(hull)
+    inner = reference_inner_labels(hull)
+    assert hull.inner_labels().tolist() == inner
+    assert attribute_inner_reference(hull).tolist() == inner
+    assert -1 not in inner or hull.boundary_voxels == 0  # an exact hull: every inner block is enclosed
 
 
 def test_ply_export_opens_in_trimesh(tmp_path):

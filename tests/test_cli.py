@@ -69,6 +69,48 @@ def test_carve_json_on_render_layout(walk_dir, capsys, tmp_path):
     assert (tmp_path / "hull_000001.ply").is_file() and (tmp_path / "hull_000002.ply").is_file()
 
 
+def test_carve_reads_ahead_in_batches_with_the_same_rows(walk_dir, tmp_path, capsys):
+    """Frames carved one per batch (each next batch read while one carves) print what one batch prints; a bad
+    mask in a later batch ends with exit status 2 after the earlier frames' rows."""
+    rows = {}
+    for batch in (1, 3, 16):
+        code, out, _ = _carve(capsys, walk_dir, "--json", "--batch", batch)
+        assert code == 0
+        rows[batch] = [json.loads(line) for line in out.strip().splitlines()]
+    assert rows[1] == rows[3] == rows[16] and [r["frame"] for r in rows[1]] == [0, 1, 2, 3]
+    d = _copy(walk_dir, tmp_path)
+    Image.new("L", (100, 80)).save(d / "masks" / "P1_2" / "000003.png")
+    code, out, err = _carve(capsys, d, "--json", "--batch", 2)
+    assert code == 2 and "000003.png" in err and "100x80" in err
+    assert [json.loads(line) for line in out.strip().splitlines()] == rows[1][:2]
+
+
+def _modules_loaded(*argv: str) -> set[str]:
+    """The modules a fresh interpreter holds after ``torchcap ARGV`` (``--help`` exits; that is caught)."""
+    code = ("import sys\nfrom torchcap.cli import main\ntry:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+            "print(' '.join(sorted(sys.modules)), file=sys.stderr)")
+    result = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
+    return set(result.stderr.split())
+
+
+def test_commands_import_only_what_they_use(walk_dir):
+    """``torchcap --help`` loads no PyTorch; ``carve`` loads neither the fitting, the mesh dummy, trimesh nor pandas."""
+    assert "torch" not in _modules_loaded("--help") and "torchcap.cli" in _modules_loaded("--help")
+    carve = _modules_loaded("carve", "--calib", str(walk_dir / "calibration.toml"), "--masks", str(walk_dir / "masks"),
+                            "--voxel", "50", "--frames", "0:1")
+    assert "torchcap.carving.carve" in carve
+    assert not carve & {"torchcap.fitting", "torchcap.bodies.mesh.model", "trimesh", "pandas"}
+
+
+def test_every_command_has_help():
+    from torchcap.cli import COMMANDS
+
+    for command in COMMANDS:
+        result = subprocess.run([sys.executable, "-m", "torchcap.cli", command, "--help"], capture_output=True,
+                                text=True)
+        assert result.returncode == 0 and result.stdout.startswith(f"usage: torchcap {command}")
+
+
 def test_carve_moving_rig_layout(tmp_path, capsys):
     assert main(["render", "--motion", "walk", "--rig", "ORT", "--out", str(tmp_path), "--frames", "0:2"]) == 0
     capsys.readouterr()
@@ -260,3 +302,10 @@ def test_bench_report_replaces_a_benchmark_written_on_another_host(tmp_path):
     assert "new fit" in text and "old fit" not in text
     write_report({"kernels (hostB)": "k"}, path)
     assert path.read_text().splitlines().count("## kernels (hostB)") == 1 and "new fit" in path.read_text()
+
+
+def test_commands_benchmark_runs():
+    from torchcap.bench import bench_commands
+
+    table = bench_commands(repeats=1, frames=2, objectives=("paper",))
+    assert "| carve, 20 mm |" in table and "| capture, 35 mm, paper objective |" in table and "--help" in table

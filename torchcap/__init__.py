@@ -37,11 +37,22 @@ Batch letters in shape docstrings:
 * ``X x Y x Z`` voxels along x, y, z
 """
 
-from torchcap import metrics
-from torchcap.bodies.mesh.model import MeshDummy
-from torchcap.bodies.simple.model import SimpleDummy
-from torchcap.cameras import Rig, RigBatch, project
+from importlib import import_module
+
 from torchcap.errors import TorchcapError
+
+#: the public names and the modules that define them, imported on first use (PEP 562), so that a command
+#: loads only the stages it runs
+_LAZY = {"SimpleDummy": "torchcap.bodies.simple.model", "MeshDummy": "torchcap.bodies.mesh.model",
+         "Rig": "torchcap.cameras", "RigBatch": "torchcap.cameras", "project": "torchcap.cameras"}
 
 __all__ = ["SimpleDummy", "MeshDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(import_module(_LAZY[name]), name)
+    if name == "metrics":
+        return import_module("torchcap.metrics")
+    raise AttributeError(f"module 'torchcap' has no attribute {name!r}")

@@ -309,6 +309,48 @@ def _simple_kernels(repeats: int, points: int) -> str:
     return "\n".join(lines)
 
 
+def _command_seconds(args: list[str]) -> float:
+    """Wall time of ``python -m torchcap.cli ARGS`` in a fresh process, as a user runs the command."""
+    import subprocess
+    import sys
+
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "torchcap.cli", *args], check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def bench_commands(repeats: int = 3, frames: int = 42, objectives=("paper", "improved")) -> str:
+    """The commands as a user runs them on a rendered folder (walk, P1+top, 640 x 480 PNG masks): time per frame
+    from the medians of 1 and ``frames`` frames (start-up excluded), the two alternated in the same run, and
+    the start-up left over."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        layout = Path(tmp)
+        _command_seconds(["render", "--motion", "walk", "--rig", "P1+top", "--size", "640", "480",
+                          "--frames", f"0:{frames}", "--out", str(layout)])
+        files = ["--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks")]
+        commands = {"carve, 20 mm": ["carve", *files, "--voxel", "20"]}
+        for objective in objectives:
+            commands[f"capture, 35 mm, {objective} objective"] = [
+                "capture", *files, "--voxel", "35", "--heading", "0", "--objective", objective, "--quiet",
+                "--out", str(layout / f"{objective}.csv")]
+        help_s = []
+        times: dict[tuple[str, int], list[float]] = {(c, n): [] for c in commands for n in (1, frames)}
+        for _ in range(repeats):
+            help_s.append(_command_seconds(["--help"]))
+            for (name, n), runs in times.items():
+                runs.append(_command_seconds(commands[name] + ["--frames", f"0:{n}"]))
+    lines = [f"`torchcap --help`: {1000 * statistics.median(help_s):.0f} ms.", "",
+             f"| command | ms per frame ({frames} frames less 1) | start-up and first frame (s) |",
+             "| --- | --- | --- |"]
+    for name in commands:
+        one, many = statistics.median(times[(name, 1)]), statistics.median(times[(name, frames)])
+        per_frame = (many - one) / (frames - 1)
+        lines.append(f"| {name} | {1000 * per_frame:.1f} | {one:.2f} |")
+    return "\n".join(lines)
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark: ``sections`` maps a title
     (``"fit (x86_64, ...)"``) to its text, and replaces the section of the same benchmark (the title's first
@@ -339,4 +381,4 @@ def write_report(sections: dict[str, str], path: Path) -> None:
 
 
 BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh,
-           "kernels": bench_kernels}
+           "kernels": bench_kernels, "commands": bench_commands}

@@ -13,8 +13,6 @@ import time
 import warnings
 from pathlib import Path
 
-import torch
-
 from torchcap.errors import TorchcapError
 
 
@@ -30,6 +28,8 @@ def _positive_size(text: str) -> int:
 
 def cmd_render(args: argparse.Namespace) -> int:
     """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
+    import torch
+
     from torchcap.bodies import make
     from torchcap.cameras import presets as rig_presets
     from torchcap.cameras.calibration import write_calibration
@@ -115,10 +115,29 @@ def _warn_blind_cameras(rig, bounds) -> None:
                   "every voxel will be carved away", file=sys.stderr)
 
 
+def _read_ahead(masks_dir: Path, rig, frames: list[int], batch: int):
+    """Yield ``(start, frames, masks (T, C, H, W), formats)`` batch by batch (``start``: the batch's first position
+    in ``frames``), the next batch read in a thread while the caller carves this one (image decoding releases the
+    GIL); a reading error surfaces at its batch."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from torchcap.io import read_masks
+
+    starts = range(0, len(frames), batch)
+    if not starts:
+        return
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        pending = pool.submit(read_masks, masks_dir, rig, frames[:batch])
+        for start in starts:
+            masks, formats = pending.result()
+            if start + batch < len(frames):
+                pending = pool.submit(read_masks, masks_dir, rig, frames[start + batch:start + 2 * batch])
+            yield start, frames[start:start + batch], masks, formats
+
+
 def cmd_carve(args: argparse.Namespace) -> int:
     from torchcap.cameras import RigBatch
     from torchcap.carving.carve import carve
-    from torchcap.io import read_masks
 
     grid, rig0, masks_dir, frames, rigs = _read_layout(args)
     if not args.json:
@@ -127,9 +146,7 @@ def cmd_carve(args: argparse.Namespace) -> int:
         print(f"{'frame':>6} {'inner_voxels':>12} {'boundary_voxels':>15} {'volume_m3':>10} "
               f"{'connected_m3':>12} {'components':>10}")
     formats = None
-    for start in range(0, len(frames), args.batch):
-        part = frames[start:start + args.batch]
-        masks, fmt = read_masks(masks_dir, rig0, part)
+    for start, part, masks, fmt in _read_ahead(masks_dir, rig0, frames, args.batch):
         formats = fmt if formats is None else formats + fmt
         hulls = carve(masks, RigBatch.stack(rigs[start:start + len(part)]), [grid])
         for frame, hull in zip(part, hulls):
@@ -175,14 +192,14 @@ def _read_layout(args: argparse.Namespace):
     return grid, rig0, masks_dir, frames, rigs
 
 
-def _add_carve(sub) -> None:
-    p = sub.add_parser("carve", help="carve voxel visual hulls from a calibration file and silhouette masks")
+def _add_carve(p) -> None:
     _add_layout_arguments(p)
     p.add_argument("--out", help="write the hull's boundary surface as PLY (one file per frame when several)")
     p.add_argument("--connected-only", action="store_true",
                    help="write only the component the paper's tracker keeps (the largest) to --out")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
-    p.add_argument("--batch", type=_positive_size, default=8, help="frames carved per call (memory)")
+    p.add_argument("--batch", type=_positive_size, default=16,
+                   help="frames read and carved per call; the next batch is read while one carves (default 16)")
     p.set_defaults(func=cmd_carve)
 
 
@@ -238,11 +255,10 @@ def cmd_capture(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_capture(sub) -> None:
+def _add_capture(p) -> None:
     from torchcap.fitting import objective_names
     from torchcap.fitting.config import DIRECTIONS, TRACKERS
 
-    p = sub.add_parser("capture", help="carve every frame and fit the dummy over the sequence (poses.csv)")
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
@@ -283,10 +299,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_bench(sub) -> None:
+def _add_bench(p) -> None:
     from torchcap import bench
 
-    p = sub.add_parser("bench", help="benchmarks: render and carve times (medians), written to a markdown report")
     p.add_argument("which", choices=["all"] + list(bench.BENCHES))
     p.add_argument("--out", help="update this markdown report (e.g. reports/bench.md)")
     p.add_argument("--repeats", type=_positive_size, help="timed repetitions per figure")
@@ -342,8 +357,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_sweep(sub) -> None:
-    p = sub.add_parser("sweep", help="run the cross product of a sweep config (TOML); resumable; writes a report")
+def _add_sweep(p) -> None:
     p.add_argument("config", help="sweep config TOML (see torchcap.sweep)")
     p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
     where = p.add_mutually_exclusive_group()
@@ -405,8 +419,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)")
+def _add_demo(p) -> None:
     p.add_argument("--out", default="torchcap-demo")
     p.add_argument("--frames", help="a frame range a:b of the walk for a quick look (the paper's row needs all 42)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -431,12 +444,7 @@ def _motion_help() -> str:
                                                           for name in bodies.names())
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
-                                     "render a dummy in a virtual studio, carve visual hulls, fit, report.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    p = sub.add_parser("render", help="render a built-in motion's silhouettes in a rig (masks, calibration, poses)")
+def _add_render(p) -> None:
     p.add_argument("--motion", required=True, help=_motion_help())
     p.add_argument("--rig", required=True, help="preset names joined by '+', e.g. P1+top")
     p.add_argument("--out", required=True, help="output folder")
@@ -445,27 +453,50 @@ def build_parser() -> argparse.ArgumentParser:
     _add_body_argument(p)
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("mesh", help="export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)")
+
+def _add_mesh(p) -> None:
     p.add_argument("--motion", required=True, help=_motion_help())
     p.add_argument("--frame", type=int, default=0)
     p.add_argument("--out", required=True)
     _add_body_argument(p)
     p.set_defaults(func=cmd_mesh)
 
-    _add_carve(sub)
-    _add_capture(sub)
-    _add_bench(sub)
-    _add_sweep(sub)
-    p = sub.add_parser("report", help="write DIR/report.md and its figures from a sweep folder")
+
+def _add_report(p) -> None:
     p.add_argument("dir", help="a sweep's --out folder")
     p.set_defaults(func=cmd_report)
-    _add_demo(sub)
+
+
+#: command -> (one-line help, the function adding its arguments); a command's arguments (and the modules their
+#: choices come from) are only built when it runs, so that ``torchcap --help`` and each command start quickly
+COMMANDS = {
+    "render": ("render a built-in motion's silhouettes in a rig (masks, calibration, poses)", _add_render),
+    "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh),
+    "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve),
+    "capture": ("carve every frame and fit the dummy over the sequence (poses.csv)", _add_capture),
+    "bench": ("benchmarks: render, carve, fit and command times (medians), written to a markdown report", _add_bench),
+    "sweep": ("run the cross product of a sweep config (TOML); resumable; writes a report", _add_sweep),
+    "report": ("write DIR/report.md and its figures from a sweep folder", _add_report),
+    "demo": ("the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)", _add_demo),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; with ``only`` the arguments of that command alone (the others are listed by name)."""
+    parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
+                                     "render a dummy in a virtual studio, carve visual hulls, fit, report.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (text, add_arguments) in COMMANDS.items():
+        p = sub.add_parser(name, help=text)
+        if only is None or only == name:
+            add_arguments(p)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith("-")), "")  # no positional comes before the command
+    args = build_parser(only=command).parse_args(argv)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("default")

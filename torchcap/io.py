@@ -18,7 +18,6 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import torch
 from PIL import Image
 
@@ -139,6 +138,8 @@ def read_masks(masks_dir: str | Path, rig: Rig, frames: list[int]) -> tuple[torc
 
 def write_poses(poses: torch.Tensor, path: Path, frames: list[int] | None = None, body: str = "simple") -> None:
     """Write ``(T, P)`` postures as CSV: ``frame`` then the parameters named in ``body``'s layout."""
+    import pandas as pd  # here: reading masks and calibrations (carve) does not need it
+
     from torchcap.bodies import parameter_names
 
     frame_ids = list(range(poses.shape[0])) if frames is None else frames
@@ -152,6 +153,8 @@ def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], to
 
     ``body`` None accepts any registered body's layout (told apart by the column names).
     """
+    import pandas as pd
+
     from torchcap import bodies
     from torchcap.bodies import parameter_names
 

@@ -220,6 +220,38 @@ def boundary_components(index: torch.Tensor, codes: torch.Tensor, shape) -> torc
 def attribute_inner(hull: Hull) -> torch.Tensor:
     """Component label ``(Ni,)`` of each inner block (-1 where none can be found).
 
+    An inner voxel's face neighbours are inner or boundary (they share its 4 internal vertices, so never
+    outer): along +x from a block's first row, every voxel up to the first boundary voxel of that row is
+    inner, and that boundary voxel belongs to the surface enclosing the block. One sorted search over the
+    boundary voxels in (y, z, x) order finds it for every block at once; a block whose row has no boundary
+    voxel beyond it takes the last one before it (-x). :func:`attribute_inner_reference` marches.
+    """
+    n_inner = hull.inner_lo.shape[0]
+    if n_inner == 0 or hull.boundary_voxels == 0:
+        return torch.full((n_inner,), -1, dtype=torch.long)
+    shape = hull.grid.shape
+
+    def row_major(index):  # (N, 3) -> (N,) keys ordered by row (y, z), then x
+        return (index[..., 1] * shape[2] + index[..., 2]) * shape[0] + index[..., 0]
+
+    keys, order = torch.sort(row_major(hull.boundary_index))
+    labels = hull.component_labels()[order]
+    lo = hull.inner_lo
+    row = row_major(lo) - lo[:, 0]  # the key of the block's row at x = 0
+    after = torch.searchsorted(keys, row_major(lo) + hull.inner_block_sizes()[:, 0])  # first boundary at or beyond
+    before = after - 1  # ... and the last one before the block (no boundary voxel lies inside it)
+    n = len(keys)
+    forward = (after < n) & (keys[after.clamp(max=n - 1)] < row + shape[0])
+    backward = ~forward & (before >= 0) & (keys[before.clamp(min=0)] >= row)
+    out = torch.full((n_inner,), -1, dtype=torch.long)
+    out[forward] = labels[after[forward]]
+    out[backward] = labels[before[backward]]
+    return out
+
+
+def attribute_inner_reference(hull: Hull) -> torch.Tensor:
+    """:func:`attribute_inner` by marching: block by block along +x (then -x) until a boundary voxel.
+
     An inner voxel's face neighbours are inner or boundary (never outer), so
     marching along +x from a block through further inner blocks must reach a
     boundary voxel of the surface enclosing it; that voxel's component is the
@@ -582,7 +614,7 @@ def carve(masks: torch.Tensor, rigs: RigBatch, grids: list[VoxelGrid], items: li
                 continue
             # level 1: evaluate the 27 vertices of each undecided 2x2x2 cell exactly
             item, lo = item[mixed], lo[mixed]
-            idx, code = _exact_voxels(views, item_view[item], origin[item], size[item], lo)
+            idx, code = _exact_voxels(views, item_view[item], origin[item], size[item], lo, item)
             kid_item = item[:, None].expand(-1, 8).reshape(-1)
             inside = (idx < shape[kid_item]).all(-1)
             kid_item, idx, code = kid_item[inside], idx[inside], code[inside]
@@ -615,19 +647,43 @@ _CHILD_VERTS = torch.tensor([[(c[0] + v[0]) + 3 * (c[1] + v[1]) + 9 * (c[2] + v[
                              for c in CORNERS.tolist()], dtype=torch.long)  # (8, 8)
 
 
-def _exact_voxels(views: _Views, view: torch.Tensor, origin: torch.Tensor, size: torch.Tensor, lo: torch.Tensor):
-    """Exact codes of the 8 voxels of 2x2x2 cells with lower corners ``lo`` ``(M, 3)``.
+def _exact_voxels(views: _Views, view: torch.Tensor, origin: torch.Tensor, size: torch.Tensor, lo: torch.Tensor,
+                  item: torch.Tensor):
+    """Exact codes of the 8 voxels of 2x2x2 cells with lower corners ``lo`` ``(M, 3)`` of items ``item`` ``(M,)``.
+
+    Neighbouring cells share their faces' vertices (the 27 of all cells hold about 2.4 times the distinct ones), so
+    each distinct (item, lattice vertex) is tested once.
 
     Returns:
         voxel indices ``(8M, 3)`` and codes ``(8M,)`` (children in ``CORNERS`` order).
     """
     verts = lo[:, None, :] + _LATTICE27[None]  # (M, 27, 3)
-    points = origin[:, None, :] + size[:, None, None] * verts.to(DTYPE)
-    internal = internal_points(views, view, points).to(torch.long)  # (M, 27)
+    span = verts.amax((0, 1)) + 1 if len(lo) else torch.ones(3, dtype=torch.long)
+    key = ((item[:, None] * span[0] + verts[..., 0]) * span[1] + verts[..., 1]) * span[2] + verts[..., 2]
+    distinct, inverse = torch.unique(key.reshape(-1), return_inverse=True)
+    first = torch.zeros(len(distinct), dtype=torch.long).scatter_(0, inverse, torch.arange(inverse.numel()))
+    cell = first // 27  # a cell holding each distinct vertex
+    points = origin[cell] + size[cell, None] * verts.reshape(-1, 3)[first].to(DTYPE)  # (U, 3)
+    internal = _internal_by_view(views, view[cell], points)[inverse].reshape(-1, 27).to(torch.long)  # (M, 27)
     per_child = internal[:, _CHILD_VERTS]  # (M, 8, 8)
     code = (per_child << torch.arange(8)).sum(-1)  # (M, 8)
     idx = lo[:, None, :] + CORNERS[None]
     return idx.reshape(-1, 3), code.reshape(-1)
+
+
+def _internal_by_view(views: _Views, view: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """:func:`internal_points` of points ``(U, 3)`` in views ``view`` ``(U,)``: one row per view (padded), so that
+    each view's cameras are gathered once rather than once per point. Returns ``(U,)``."""
+    order = torch.argsort(view, stable=True)
+    used, counts = torch.unique_consecutive(view[order], return_counts=True)
+    starts = torch.cumsum(counts, 0) - counts
+    row = torch.repeat_interleave(torch.arange(len(used)), counts)  # (U,) in sorted order
+    col = torch.arange(len(view)) - starts[row]
+    padded = torch.zeros(len(used), int(counts.max()) if len(counts) else 0, 3, dtype=points.dtype)
+    padded[row, col] = points[order]
+    flags = torch.empty(len(view), dtype=torch.bool)
+    flags[order] = internal_points(views, used, padded)[row, col]
+    return flags
 
 
 def _assemble(items, grids, inner_blocks, boundary, n_items) -> list[Hull]:
