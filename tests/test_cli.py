@@ -102,6 +102,21 @@ def test_commands_import_only_what_they_use(walk_dir):
     assert not carve & {"torchcap.fitting", "torchcap.bodies.mesh.model", "trimesh", "pandas"}
 
 
+def test_version_from_the_package_metadata():
+    """``torchcap --version`` and ``python -m torchcap --version`` print the installed version, which is
+    ``torchcap.__version__`` (no second copy of it in the code)."""
+    from importlib.metadata import version
+
+    import torchcap
+
+    assert torchcap.__version__ == version("torchcap")
+    for module in ("torchcap", "torchcap.cli"):
+        result = subprocess.run([sys.executable, "-m", module, "--version"], capture_output=True, text=True)
+        assert result.returncode == 0 and result.stdout.strip() == f"torchcap {version('torchcap')}"
+    result = subprocess.run([sys.executable, "-m", "torchcap", "--help"], capture_output=True, text=True)
+    assert result.returncode == 0 and "carve" in result.stdout
+
+
 def test_every_command_has_help():
     from torchcap.cli import COMMANDS
 

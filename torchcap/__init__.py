@@ -47,10 +47,22 @@ _LAZY = {"SimpleDummy": "torchcap.bodies.simple.model", "MeshDummy": "torchcap.b
          "Rig": "torchcap.cameras", "RigBatch": "torchcap.cameras", "project": "torchcap.cameras"}
 
 __all__ = ["SimpleDummy", "MeshDummy", "Rig", "RigBatch", "project", "TorchcapError", "metrics"]
-__version__ = "0.1.0"
+
+
+def version() -> str:
+    """The installed package's version, from its metadata (``pyproject.toml``, the one place it is written)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("torchcap")
+    except PackageNotFoundError:  # imported from a source tree that was never installed
+        return "0+unknown"
 
 
 def __getattr__(name: str):
+    if name == "__version__":
+        return version()
     if name in _LAZY:
         return getattr(import_module(_LAZY[name]), name)
     if name == "metrics":

@@ -483,8 +483,11 @@ COMMANDS = {
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The command line; with ``only`` the arguments of that command alone (the others are listed by name)."""
+    from torchcap import version
+
     parser = argparse.ArgumentParser(prog="torchcap", description="Evaluate silhouette-based motion capture: "
                                      "render a dummy in a virtual studio, carve visual hulls, fit, report.")
+    parser.add_argument("--version", action="version", version=f"torchcap {version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name, (text, add_arguments) in COMMANDS.items():
         p = sub.add_parser(name, help=text)

@@ -1,0 +1,7 @@
+"""``python -m torchcap``: the ``torchcap`` command."""
+
+import sys
+
+from torchcap.cli import main
+
+sys.exit(main())
