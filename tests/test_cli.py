@@ -118,12 +118,25 @@ def test_version_from_the_package_metadata():
 
 
 def test_every_command_has_help():
-    from torchcap.cli import COMMANDS
+    """Every command's ``--help`` works on its own, shows examples of that command, and every option has a help
+    line; ``--rig`` lists the presets and ``--motion`` the motions."""
+    import argparse
 
-    for command in COMMANDS:
+    from torchcap.cameras.presets import PRESETS
+    from torchcap.cli import COMMANDS, build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for command, parser in sub.choices.items():
+        assert [a.dest for a in parser._actions if not a.help] == [], command
         result = subprocess.run([sys.executable, "-m", "torchcap.cli", command, "--help"], capture_output=True,
                                 text=True)
         assert result.returncode == 0 and result.stdout.startswith(f"usage: torchcap {command}")
+        examples = result.stdout.split("examples:", 1)[1].split()
+        assert examples.count("torchcap") >= 1 and examples[examples.index("torchcap") + 1] == command
+    assert len(sub.choices) == len(COMMANDS)
+    render = subprocess.run([sys.executable, "-m", "torchcap", "render", "--help"], capture_output=True, text=True)
+    flat = " ".join(render.stdout.split())
+    assert all(p in flat for p in PRESETS) and "walk" in flat and "gymnastics" in flat
 
 
 def test_carve_moving_rig_layout(tmp_path, capsys):

@@ -262,7 +262,8 @@ def _add_capture(p) -> None:
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
     p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
-    p.add_argument("--objective", choices=objective_names(), default="paper")
+    p.add_argument("--objective", choices=objective_names(), default="paper",
+                   help="what the fit minimises (default: paper, section 3.4's D)")
     p.add_argument("--tracking", choices=TRACKERS, default="hypotheses",
                    help="hypotheses: several postures per frame, lost limbs re-fitted, the path decided over the "
                         "sequence (frames are written once decided); paper: the paper's procedure, one posture, "
@@ -273,7 +274,7 @@ def _add_capture(p) -> None:
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
     _add_body_argument(p)
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="do not print a line per fitted frame")
     p.set_defaults(func=cmd_capture)
 
 
@@ -302,7 +303,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def _add_bench(p) -> None:
     from torchcap import bench
 
-    p.add_argument("which", choices=["all"] + list(bench.BENCHES))
+    p.add_argument("which", choices=["all"] + list(bench.BENCHES), help="the benchmark to run, or all of them")
     p.add_argument("--out", help="update this markdown report (e.g. reports/bench.md)")
     p.add_argument("--repeats", type=_positive_size, help="timed repetitions per figure")
     p.add_argument("--no-reference", action="store_true", help="skip the slow dense reference carve")
@@ -420,7 +421,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _add_demo(p) -> None:
-    p.add_argument("--out", default="torchcap-demo")
+    p.add_argument("--out", default="torchcap-demo", help="output folder (default: torchcap-demo)")
     p.add_argument("--frames", help="a frame range a:b of the walk for a quick look (the paper's row needs all 42)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
@@ -437,6 +438,12 @@ def _add_body_argument(p) -> None:
                         "surface, section 4.4)")
 
 
+def _rig_help() -> str:
+    from torchcap.cameras.presets import PRESETS
+
+    return f"rig presets joined by '+', e.g. P1+top (five cameras); presets: {', '.join(PRESETS)}"
+
+
 def _motion_help() -> str:
     from torchcap import bodies
 
@@ -446,9 +453,10 @@ def _motion_help() -> str:
 
 def _add_render(p) -> None:
     p.add_argument("--motion", required=True, help=_motion_help())
-    p.add_argument("--rig", required=True, help="preset names joined by '+', e.g. P1+top")
+    p.add_argument("--rig", required=True, help=_rig_help())
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"))
+    p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"),
+                   help="image size in pixels (default: 512 512)")
     p.add_argument("--frames", help="frame range a:b (b excluded)")
     _add_body_argument(p)
     p.set_defaults(func=cmd_render)
@@ -456,8 +464,8 @@ def _add_render(p) -> None:
 
 def _add_mesh(p) -> None:
     p.add_argument("--motion", required=True, help=_motion_help())
-    p.add_argument("--frame", type=int, default=0)
-    p.add_argument("--out", required=True)
+    p.add_argument("--frame", type=int, default=0, help="frame of the motion (default: 0)")
+    p.add_argument("--out", required=True, help="mesh file; the suffix picks the format (.ply, .obj, .glb, .stl)")
     _add_body_argument(p)
     p.set_defaults(func=cmd_mesh)
 
@@ -467,17 +475,32 @@ def _add_report(p) -> None:
     p.set_defaults(func=cmd_report)
 
 
-#: command -> (one-line help, the function adding its arguments); a command's arguments (and the modules their
+#: command -> (one-line help, the function adding its arguments, examples); a command's arguments (and the modules their
 #: choices come from) are only built when it runs, so that ``torchcap --help`` and each command start quickly
 COMMANDS = {
-    "render": ("render a built-in motion's silhouettes in a rig (masks, calibration, poses)", _add_render),
-    "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh),
-    "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve),
-    "capture": ("carve every frame and fit the dummy over the sequence (poses.csv)", _add_capture),
-    "bench": ("benchmarks: render, carve, fit and command times (medians), written to a markdown report", _add_bench),
-    "sweep": ("run the cross product of a sweep config (TOML); resumable; writes a report", _add_sweep),
-    "report": ("write DIR/report.md and its figures from a sweep folder", _add_report),
-    "demo": ("the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)", _add_demo),
+    "render": ("render a built-in motion's silhouettes in a rig (masks, calibration, poses)", _add_render,
+               ["torchcap render --motion walk --rig P1+top --out walk",
+                "torchcap render --motion run --rig P1+top --size 640 480 --frames 0:10 --out run"]),
+    "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh,
+             ["torchcap mesh --motion walk --frame 10 --out walk10.ply",
+              "torchcap mesh --body mesh --motion gymnastics --out gym.glb"]),
+    "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve,
+              ["torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 20 --frames 0:1 --out hull.ply",
+               "torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 35 --json"]),
+    "capture": ("carve every frame and fit the dummy over the sequence (poses.csv)", _add_capture,
+                ["torchcap capture --calib walk/calibration.toml --masks walk/masks --voxel 35 --heading 0 "
+                 "--out poses.csv",
+                 "torchcap capture --calib walk/calibration.toml --masks walk/masks --voxel 35 --heading 0 "
+                 "--objective improved --out improved.csv"]),
+    "bench": ("benchmarks: render, carve, fit and command times (medians), written to a markdown report", _add_bench,
+              ["torchcap bench carve", "torchcap bench all --out reports/bench.md"]),
+    "sweep": ("run the cross product of a sweep config (TOML); resumable; writes a report", _add_sweep,
+              ["torchcap sweep sweeps/table1.toml --out runs/table1",
+               "torchcap sweep sweeps/table4-7.toml --out runs/table4-7 --workers 2"]),
+    "report": ("write DIR/report.md and its figures from a sweep folder", _add_report,
+               ["torchcap report runs/table1"]),
+    "demo": ("the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)", _add_demo,
+             ["torchcap demo", "torchcap demo --frames 0:8 --out quick-demo"]),
 }
 
 
@@ -489,8 +512,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                                      "render a dummy in a virtual studio, carve visual hulls, fit, report.")
     parser.add_argument("--version", action="version", version=f"torchcap {version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, (text, add_arguments) in COMMANDS.items():
-        p = sub.add_parser(name, help=text)
+    for name, (text, add_arguments, examples) in COMMANDS.items():
+        p = sub.add_parser(name, help=text, description=text, formatter_class=argparse.RawDescriptionHelpFormatter,
+                           epilog="examples:\n" + "\n".join(f"  {e}" for e in examples))
         if only is None or only == name:
             add_arguments(p)
     return parser
