@@ -27,17 +27,12 @@ from torchcap.fitting import (
 )
 from torchcap.io import read_poses
 from torchcap.metrics import posture_error
+from torchcap.testing import rendered_walk
 
 
 @pytest.fixture(scope="module")
 def walk():
-    body = SimpleDummy()
-    poses = motion("walk", body)[:3]
-    rig = preset("P1+top")
-    sil = body.render(poses, rig)
-    grids = [VoxelGrid.from_bounds(voxel_size=0.05), VoxelGrid.from_bounds(voxel_size=0.035)]
-    hulls = carve(sil, RigBatch.stack([rig] * 3), grids)  # frame-major: (f0, 50), (f0, 35), (f1, 50), ...
-    return body, poses, rig, sil, hulls
+    return rendered_walk(3, (0.05, 0.035))  # hulls frame-major: (f0, 50), (f0, 35), (f1, 50), ...
 
 
 def test_assigned_sdf_equals_gather(walk):

@@ -9,25 +9,17 @@ import torch
 from torchcap import SimpleDummy
 from torchcap.bodies import make
 from torchcap.bodies.simple.motions import motion
-from torchcap.cameras import RigBatch
-from torchcap.cameras.presets import preset
-from torchcap.carving.carve import carve
-from torchcap.carving.grid import VoxelGrid
 from torchcap.errors import TorchcapError
 from torchcap.fitting import FitConfig, capture, make_targets
 from torchcap.fitting import hypotheses as H
 from torchcap.fitting.tracking import anchor_frame
 from torchcap.metrics import part_errors
+from torchcap.testing import rendered_walk
 
 
 @pytest.fixture(scope="module")
 def walk():
-    body = SimpleDummy()
-    poses = motion("walk", body)[:4]
-    rig = preset("P1+top")
-    sil = body.render(poses, rig)
-    hulls = carve(sil, RigBatch.stack([rig] * 4), [VoxelGrid.from_bounds(voxel_size=0.035)])
-    return body, poses, rig, sil, hulls
+    return rendered_walk(4, (0.035,))
 
 
 def _nodes(body, gen, frames, states):

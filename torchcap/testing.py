@@ -79,3 +79,20 @@ def random_poses(gen: torch.Generator, n: int, body: SimpleDummy | None = None, 
     poses[:, 0:2] = 0.3 * (torch.rand(n, 2, generator=gen, dtype=DTYPE) - 0.5)
     poses[:, 2] = 1.0
     return body.clamp(poses)
+
+
+def rendered_walk(frames: int, voxel_sizes: tuple[float, ...]):
+    """The simple dummy's first ``frames`` walk frames in P1+top: ``(body, poses, rig, silhouettes, hulls)``, the
+    hulls frame-major over ``voxel_sizes`` (metres): (frame 0, size 0), (frame 0, size 1), ..."""
+    from torchcap.bodies.simple.motions import motion
+    from torchcap.cameras import RigBatch
+    from torchcap.cameras.presets import preset
+    from torchcap.carving.carve import carve
+    from torchcap.carving.grid import VoxelGrid
+
+    body = SimpleDummy()
+    poses = motion("walk", body)[:frames]
+    rig = preset("P1+top")
+    sil = body.render(poses, rig)
+    hulls = carve(sil, RigBatch.stack([rig] * frames), [VoxelGrid.from_bounds(voxel_size=s) for s in voxel_sizes])
+    return body, poses, rig, sil, hulls
