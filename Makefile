@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench reports clean
+.PHONY: demo test test-slow lint bench reports clean browser
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -17,8 +17,14 @@ $(STAMP): pyproject.toml | $(BIN)/python
 demo: $(STAMP)
 	$(BIN)/torchcap demo
 
+# the viewer's browser test drives Debian's Chromium (installed once, as root or through sudo)
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+browser:
+	@command -v chromium >/dev/null 2>&1 || { $(SUDO) apt-get update -qq && \
+		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium >/dev/null; }
+
 # two workers, one torch thread each (tests/conftest.py); a file's tests stay on one worker (module fixtures run once)
-test: $(STAMP)
+test: $(STAMP) browser
 	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # ruff (style, imports, likely bugs) on the package, tests and diagnostics; mypy on the package
@@ -26,7 +32,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check torchcap tests diagnostics
 	$(BIN)/mypy
 
-test-slow: $(STAMP)
+test-slow: $(STAMP) browser
 	$(BIN)/python -m pytest -q -m slow
 
 bench: $(STAMP)

@@ -219,6 +219,7 @@ def test_a_two_frame_sweep_of_the_toy_body_with_its_report(arm, tmp_path):
     poses = (tmp_path / "out" / "poses.csv").read_text().splitlines()[0].split(",")
     assert parts[-2:] == ["trunk", "limb"] and poses[-5:] == arm.parameter_names()
     assert "## swing" in report and "objective `improved`" in report
+    assert "views.html" not in report and not (tmp_path / "out" / "views.html").exists()  # no mesh: no 3D page
 
 
 def test_a_sweep_with_the_toy_objective(absolute, tmp_path):

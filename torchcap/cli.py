@@ -26,17 +26,30 @@ def _positive_size(text: str) -> int:
 # --- render ---------------------------------------------------------------------------------
 
 
-def cmd_render(args: argparse.Namespace) -> int:
-    """Render a motion into the layout of :mod:`torchcap.io` and print a summary."""
-    import torch
+def _motion(body, body_name: str, name: str):
+    """``(T, P)`` the built-in motion ``name`` of the body; an unknown name lists that body's motions."""
+    from torchcap import bodies
 
-    from torchcap.bodies import make
-    from torchcap.cameras import presets as rig_presets
-    from torchcap.cameras.calibration import write_calibration
-    from torchcap.io import frame_name, parse_frames, write_mask, write_poses
+    known = bodies.motion_names(body_name)
+    if name not in known:
+        raise TorchcapError(f"unknown motion {name!r} for the {body_name} body; choose from {', '.join(known)}")
+    return body.motion(name)
 
-    body = make(args.body)
-    poses = body.motion(args.motion)
+
+def _postures(args: argparse.Namespace, body):
+    """What ``--motion`` or ``--poses`` names, cut to ``--frames``: a label, the frame numbers and ``(T, P)``."""
+    from torchcap.io import parse_frames, read_poses, select_frames
+
+    if args.poses is not None:
+        frame_ids, poses = read_poses(args.poses, args.body)
+        if not frame_ids:
+            raise TorchcapError(f"--poses {args.poses} holds no frame")
+        if len(set(frame_ids)) != len(frame_ids):
+            twice = sorted({f for f in frame_ids if frame_ids.count(f) > 1})
+            raise TorchcapError(f"--poses {args.poses} holds frame(s) {', '.join(map(str, twice[:5]))} twice")
+        chosen = select_frames(frame_ids, args.frames)
+        return str(args.poses), chosen, poses[[frame_ids.index(f) for f in chosen]]
+    poses = _motion(body, args.body, args.motion)
     frame_ids = list(range(poses.shape[0]))
     sel = parse_frames(args.frames)
     if sel is not None:
@@ -44,8 +57,24 @@ def cmd_render(args: argparse.Namespace) -> int:
         if not frame_ids:
             raise TorchcapError(f"--frames {args.frames} selects no frame of {args.motion} ({poses.shape[0]} frames)")
         poses = poses[frame_ids]
+    return args.motion, frame_ids, poses
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """Render a motion (or a poses file) into the layout of :mod:`torchcap.io` and print a summary."""
+    import torch
+
+    from torchcap.bodies import make
+    from torchcap.cameras import presets as rig_presets
+    from torchcap.cameras.calibration import write_calibration
+    from torchcap.io import frame_name, write_mask, write_poses
+    from torchcap.outputs import output_folder
+    from torchcap.progress import bar
+
+    out = output_folder(args.out)
+    body = make(args.body)
+    source, frame_ids, poses = _postures(args, body)
     rigs = rig_presets.preset_rigs(args.rig, poses, tuple(args.size))
-    out = Path(args.out)
     (out / "masks").mkdir(parents=True, exist_ok=True)
     write_calibration(rigs[0], out / "calibration.toml")
     if rig_presets.is_moving(args.rig):
@@ -58,19 +87,21 @@ def cmd_render(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     seconds = 0.0
     pixels = []
-    for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
-        t0 = time.perf_counter()
-        sil = body.render(poses[i:i + 8], rigs[i:i + 8])
-        seconds += time.perf_counter() - t0
-        for k in range(sil.shape[0]):
-            for c, name in enumerate(rigs[0].names):
-                w, h = (int(s) for s in rigs[i + k].sizes[c])
-                write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
-        pixels.append(sil.sum((2, 3)).to(torch.float64))
+    with bar(len(frame_ids), "render", not args.quiet) as shown:
+        for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
+            t0 = time.perf_counter()
+            sil = body.render(poses[i:i + 8], rigs[i:i + 8])
+            seconds += time.perf_counter() - t0
+            for k in range(sil.shape[0]):
+                for c, name in enumerate(rigs[0].names):
+                    w, h = (int(s) for s in rigs[i + k].sizes[c])
+                    write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
+            pixels.append(sil.sum((2, 3)).to(torch.float64))
+            shown.update(sil.shape[0])
     total = time.perf_counter() - start
     volume = body.true_volume(poses)
     pix = torch.cat(pixels)
-    print(f"rendered {args.motion} ({args.body} body): {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
+    print(f"rendered {source} ({args.body} body): {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
           f"at {args.size[0]}x{args.size[1]} into {out}")
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
@@ -80,14 +111,28 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_mesh(args: argparse.Namespace) -> int:
     from torchcap.bodies import make
+    from torchcap.io import frame_runs, read_poses
+    from torchcap.outputs import MESH_SUFFIXES, output_file
 
+    out = output_file(args.out, MESH_SUFFIXES)
     body = make(args.body)
-    poses = body.motion(args.motion)
-    if not 0 <= args.frame < poses.shape[0]:
-        raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
-    mesh = body.posed_mesh(poses[args.frame])
-    mesh.export(args.out)
-    print(f"wrote {args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles")
+    if args.poses is not None:
+        frame_ids, poses = read_poses(args.poses, args.body)
+        if args.frame not in frame_ids:
+            raise TorchcapError(f"--frame {args.frame} is not in {args.poses}, whose frames are "
+                                f"{frame_runs(sorted(set(frame_ids))) or 'none'}")
+        pose = poses[frame_ids.index(args.frame)]
+    else:
+        poses = _motion(body, args.body, args.motion)
+        if not 0 <= args.frame < poses.shape[0]:
+            raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
+        pose = poses[args.frame]
+    mesh = body.posed_mesh(pose)
+    try:
+        mesh.export(str(out))
+    except OSError as err:
+        raise TorchcapError(f"cannot write {out}: {err}") from None
+    print(f"wrote {out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles")
     return 0
 
 
@@ -105,17 +150,40 @@ def _ply_path(out: str, frame: int, several: bool) -> Path:
     return path.with_name(f"{path.stem}_{frame:06d}{path.suffix or '.ply'}") if several else path
 
 
+def _warn(text: str) -> None:
+    print(f"torchcap: warning: {text}", file=sys.stderr)
+
+
 def _warn_blind_cameras(rig, bounds) -> None:
     from torchcap.carving.carve import cameras_seeing
 
     seen = cameras_seeing(rig, bounds)
     for name, ok in zip(rig.names, seen.tolist()):
         if not ok:
-            print(f"torchcap: warning: camera {name} sees none of the carving bounds {list(bounds)}; "
-                  "every voxel will be carved away", file=sys.stderr)
+            _warn(f"camera {name} sees none of the carving bounds {list(bounds)}; every voxel will be carved away")
 
 
-def _read_ahead(masks_dir: Path, rig, frames: list[int], batch: int):
+def _warn_skipped(masks) -> None:
+    """Name the files of a mask folder that are not masks (the first few), and why."""
+    if masks.skipped:
+        shown = [f"{path.relative_to(masks.folder)}: {why}" for path, why in masks.skipped[:5]]
+        more = len(masks.skipped) - len(shown)
+        _warn(f"skipped {len(masks.skipped)} file(s) in {masks.folder}: {'; '.join(shown)}"
+              + (f"; and {more} more" if more else ""))
+
+
+def _warn_gaps(present: list[int], chosen: list[int], spec: str | None, folder) -> None:
+    """Name the frame numbers ``--frames`` would take between the first and last chosen that have no masks."""
+    from torchcap.io import frame_runs, select_frames
+
+    have = set(present)
+    gaps = [f for f in select_frames(list(range(chosen[0], chosen[-1] + 1)), spec) if f not in have]
+    if gaps:
+        _warn(f"frames {frame_runs(gaps)} are missing from {folder} (no camera has masks for them); "
+              f"using the {len(chosen)} frames present")
+
+
+def _read_ahead(found, rig, frames: list[int], batch: int):
     """Yield ``(start, frames, masks (T, C, H, W), formats)`` batch by batch (``start``: the batch's first position
     in ``frames``), the next batch read in a thread while the caller carves this one (image decoding releases the
     GIL); a reading error surfaces at its batch."""
@@ -127,41 +195,47 @@ def _read_ahead(masks_dir: Path, rig, frames: list[int], batch: int):
     if not starts:
         return
     with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = pool.submit(read_masks, masks_dir, rig, frames[:batch])
+        pending = pool.submit(read_masks, found, rig, frames[:batch])
         for start in starts:
             masks, formats = pending.result()
             if start + batch < len(frames):
-                pending = pool.submit(read_masks, masks_dir, rig, frames[start + batch:start + 2 * batch])
+                pending = pool.submit(read_masks, found, rig, frames[start + batch:start + 2 * batch])
             yield start, frames[start:start + batch], masks, formats
 
 
 def cmd_carve(args: argparse.Namespace) -> int:
     from torchcap.cameras import RigBatch
     from torchcap.carving.carve import carve
+    from torchcap.outputs import output_file
+    from torchcap.progress import bar, echo
 
-    grid, rig0, masks_dir, frames, rigs = _read_layout(args)
+    if args.out:
+        output_file(args.out, (".ply",))
+    grid, rig0, found, frames, rigs = _read_layout(args)
     if not args.json:
         print(f"carving {len(frames)} frame(s), {len(rig0)} cameras, {args.voxel:g} mm voxels "
               f"({grid.shape[0]} x {grid.shape[1]} x {grid.shape[2]})")
         print(f"{'frame':>6} {'inner_voxels':>12} {'boundary_voxels':>15} {'volume_m3':>10} "
-              f"{'connected_m3':>12} {'components':>10}")
+              f"{'connected_m3':>12} {'components':>10}", flush=True)
     formats = None
-    for start, part, masks, fmt in _read_ahead(masks_dir, rig0, frames, args.batch):
-        formats = fmt if formats is None else formats + fmt
-        hulls = carve(masks, RigBatch.stack(rigs[start:start + len(part)]), [grid])
-        for frame, hull in zip(part, hulls):
-            connected = hull.connected()
-            n_comp = int(hull.component_labels().max()) + 1 if hull.boundary_voxels else 0
-            row = {"frame": frame, "inner_voxels": hull.inner_voxels, "boundary_voxels": hull.boundary_voxels,
-                   "volume_m3": round(hull.volume_m3, 9), "connected_volume_m3": round(connected.volume_m3, 9),
-                   "components": n_comp}
-            if args.json:
-                print(json.dumps(row), flush=True)
-            else:
-                print(f"{frame:>6} {hull.inner_voxels:>12} {hull.boundary_voxels:>15} {hull.volume_m3:>10.5f} "
-                      f"{connected.volume_m3:>12.5f} {n_comp:>10}", flush=True)
-            if args.out:
-                (connected if args.connected_only else hull).to_ply(_ply_path(args.out, frame, len(frames) > 1))
+    with bar(len(frames), "carve", not args.quiet) as shown:
+        for start, part, masks, fmt in _read_ahead(found, rig0, frames, args.batch):
+            formats = fmt if formats is None else formats + fmt
+            hulls = carve(masks, RigBatch.stack(rigs[start:start + len(part)]), [grid])
+            for frame, hull in zip(part, hulls):
+                connected = hull.connected()
+                n_comp = int(hull.component_labels().max()) + 1 if hull.boundary_voxels else 0
+                row = {"frame": frame, "inner_voxels": hull.inner_voxels, "boundary_voxels": hull.boundary_voxels,
+                       "volume_m3": round(hull.volume_m3, 9), "connected_volume_m3": round(connected.volume_m3, 9),
+                       "components": n_comp}
+                if args.json:
+                    echo(json.dumps(row))
+                else:
+                    echo(f"{frame:>6} {hull.inner_voxels:>12} {hull.boundary_voxels:>15} {hull.volume_m3:>10.5f} "
+                         f"{connected.volume_m3:>12.5f} {n_comp:>10}")
+                if args.out:
+                    (connected if args.connected_only else hull).to_ply(_ply_path(args.out, frame, len(frames) > 1))
+                shown.update()
     if formats and not args.json:
         print("masks read: " + ", ".join(f"{n} {name}" for name, n in sorted(formats.items())))
     return 0
@@ -170,7 +244,9 @@ def cmd_carve(args: argparse.Namespace) -> int:
 def _add_layout_arguments(p) -> None:
     """The options that name a studio layout on disk and the carving grid (carve, capture)."""
     p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
-    p.add_argument("--masks", required=True, help="folder with one sub-folder of PNG masks per camera")
+    p.add_argument("--masks", required=True,
+                   help="folder with one sub-folder of masks per camera, named by frame number (000007.png, 7.jpg): "
+                        "PNG, JPEG, TIFF, BMP or any image pillow reads; other files are skipped with a warning")
     p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
     p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="carving bounds in metres (default: the 4 m x 4 m active area, 0 to 2.2 m high)")
@@ -180,26 +256,30 @@ def _add_layout_arguments(p) -> None:
 def _read_layout(args: argparse.Namespace):
     """Grid, first rig, mask folder, frame numbers and per-frame rigs named by the layout options."""
     from torchcap.carving.grid import VoxelGrid
-    from torchcap.io import first_rig, mask_frames, read_rigs, select_frames
+    from torchcap.io import find_masks, first_rig, read_rigs, select_frames
 
     bounds = _bounds(args.bounds)
     grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
     rig0 = first_rig(args.calib)
-    masks_dir = Path(args.masks)
-    frames = select_frames(mask_frames(masks_dir, rig0), args.frames)
+    found = find_masks(args.masks, rig0)
+    frames = select_frames(found.frames, args.frames)
+    _warn_skipped(found)
+    _warn_gaps(found.frames, frames, args.frames, found.folder)
     rigs = read_rigs(args.calib, frames)
     _warn_blind_cameras(rigs[0], bounds)
-    return grid, rig0, masks_dir, frames, rigs
+    return grid, rig0, found, frames, rigs
 
 
 def _add_carve(p) -> None:
     _add_layout_arguments(p)
-    p.add_argument("--out", help="write the hull's boundary surface as PLY (one file per frame when several)")
+    p.add_argument("--out", help="write the hull's boundary surface to this .ply file (NAME_<frame>.ply when several "
+                                 "frames); its folder must exist")
     p.add_argument("--connected-only", action="store_true",
                    help="write only the component the paper's tracker keeps (the largest) to --out")
     p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
     p.add_argument("--batch", type=_positive_size, default=16,
                    help="frames read and carved per call; the next batch is read while one carves (default 16)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_carve)
 
 
@@ -214,18 +294,19 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from torchcap.carving.carve import carve
     from torchcap.fitting import FitConfig, capture, make_targets, objective
     from torchcap.io import read_masks
+    from torchcap.outputs import output_file
+    from torchcap.progress import bar, echo
 
     config = FitConfig(objective=args.objective, tracking=args.tracking, direction=args.direction)
     config.validate()
+    out = output_file(args.out, (".csv",))
     needs_silhouettes = objective(args.objective).needs_silhouettes
-    grid, rig0, masks_dir, frames, rigs = _read_layout(args)
+    grid, rig0, found, frames, rigs = _read_layout(args)
     body = make(args.body)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
 
     def targets():
         for frame, rig in zip(frames, rigs):
-            masks, _ = read_masks(masks_dir, rig0, [frame])
+            masks, _ = read_masks(found, rig0, [frame])
             batch = RigBatch.stack([rig])
             hull = carve(masks, batch, [grid])[0]
             if hull.boundary_voxels == 0:
@@ -237,14 +318,19 @@ def cmd_capture(args: argparse.Namespace) -> int:
             else:
                 yield make_targets([hull], connected=connected)
 
-    with out.open("w") as handle:  # rows are written as frames finish: an error later loses nothing
+    # rows are written as frames finish: an error later loses nothing
+    with out.open("w") as handle, bar(len(frames), "capture", not args.quiet) as shown:
         handle.write(",".join(["frame"] + parameter_names(args.body)) + "\n")
+        iterations = []
 
         def write(t, fitted, _ms):
             handle.write(",".join([str(frames[t])] + [f"{v:.9g}" for v in fitted.poses[0].tolist()]) + "\n")
             handle.flush()
+            iterations.append(float(fitted.iterations[0]))
+            shown.set_postfix_str(f"{sum(iterations) / len(iterations):.0f} iterations per frame", refresh=False)
+            shown.update()
             if not args.quiet:
-                print(f"frame {frames[t]}: fitted", flush=True)
+                echo(f"frame {frames[t]}: fitted")
 
         result = capture(body, targets(), math.radians(args.heading), config, progress=write)
     its = result.iterations.double().mean()
@@ -261,7 +347,7 @@ def _add_capture(p) -> None:
 
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
-    p.add_argument("--out", required=True, help="CSV of frame + the 32 posture parameters")
+    p.add_argument("--out", required=True, help="CSV of frame + the posture parameters (.csv, in an existing folder)")
     p.add_argument("--objective", choices=objective_names(), default="paper",
                    help="what the fit minimises (default: paper, section 3.4's D)")
     p.add_argument("--tracking", choices=TRACKERS, default="hypotheses",
@@ -274,7 +360,7 @@ def _add_capture(p) -> None:
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
     _add_body_argument(p)
-    p.add_argument("--quiet", action="store_true", help="do not print a line per fitted frame")
+    p.add_argument("--quiet", action="store_true", help="do not print a line per fitted frame, no progress bar")
     p.set_defaults(func=cmd_capture)
 
 
@@ -283,19 +369,25 @@ def _add_capture(p) -> None:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from torchcap import bench
+    from torchcap.outputs import output_file
+    from torchcap.progress import bar, echo
 
+    out = output_file(args.out, (".md",)) if args.out else None
     names = list(bench.BENCHES) if args.which == "all" else [args.which]
     sections = {}
-    for name in names:
-        kwargs = {"repeats": args.repeats} if args.repeats else {}
-        if name == "carve" and args.no_reference:
-            kwargs["reference"] = False
-        table = bench.BENCHES[name](**kwargs)
-        title = f"{name} ({bench._machine()})"
-        sections[title] = table
-        print(f"## {title}\n\n{table}\n", flush=True)
-    if args.out:
-        bench.write_report(sections, Path(args.out))
+    with bar(len(names), "bench", not args.quiet, unit="section") as shown:
+        for name in names:
+            shown.set_postfix_str(name)
+            kwargs = {"repeats": args.repeats} if args.repeats else {}
+            if name == "carve" and args.no_reference:
+                kwargs["reference"] = False
+            table = bench.BENCHES[name](**kwargs)
+            title = f"{name} ({bench._machine()})"
+            sections[title] = table
+            echo(f"## {title}\n\n{table}\n")
+            shown.update()
+    if out is not None:
+        bench.write_report(sections, out)
         print(f"wrote {args.out}")
     return 0
 
@@ -304,9 +396,10 @@ def _add_bench(p) -> None:
     from torchcap import bench
 
     p.add_argument("which", choices=["all"] + list(bench.BENCHES), help="the benchmark to run, or all of them")
-    p.add_argument("--out", help="update this markdown report (e.g. reports/bench.md)")
+    p.add_argument("--out", help="update this markdown report (.md, e.g. reports/bench.md; its folder must exist)")
     p.add_argument("--repeats", type=_positive_size, help="timed repetitions per figure")
     p.add_argument("--no-reference", action="store_true", help="skip the slow dense reference carve")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_bench)
 
 
@@ -330,12 +423,23 @@ def _print_summary(table, body: str) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from torchcap.report import write_report
-    from torchcap.sweep import Store, load_config, plan, run
+    from torchcap.outputs import output_folder
+    from torchcap.sweep import Store, load_config
 
+    output_folder(args.out)
     config = load_config(args.config)
     store = Store(args.out, config)
-    store.open()
+    store.open()  # takes the folder's lock: a second sweep into it is refused while this one runs
+    try:
+        return _sweep(args, config, store)
+    finally:
+        store.close()
+
+
+def _sweep(args: argparse.Namespace, config, store) -> int:
+    from torchcap.report import write_report
+    from torchcap.sweep import plan, run
+
     done = store.done()
     tasks = plan(config, done)
     rows = sum(len(t.groups) * len(t.objectives) for t in tasks)
@@ -360,11 +464,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def _add_sweep(p) -> None:
     p.add_argument("config", help="sweep config TOML (see torchcap.sweep)")
-    p.add_argument("--out", required=True, help="output folder (rerun the same command to resume)")
+    p.add_argument("--out", required=True, help="output folder, created if missing (rerun the same command to "
+                                                "resume; one sweep at a time writes into it)")
     where = p.add_mutually_exclusive_group()
     where.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (needs torchcap[dask])")
     where.add_argument("--workers", type=_positive_size, help="start a local Dask cluster with N worker processes")
-    p.add_argument("--no-report", action="store_true", help="do not write report.md at the end")
+    p.add_argument("--no-report", action="store_true", help="do not write report.md and views.html at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)
 
@@ -372,9 +477,54 @@ def _add_sweep(p) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     from torchcap.report import write_report
 
-    path = write_report(args.dir)
-    print(f"wrote {path}")
+    path = write_report(args.dir, views=not args.no_views)
+    print(f"wrote {path}" + ("" if args.no_views else f" and {path.with_name('views.html')}"))
     return 0
+
+
+# --- view ---------------------------------------------------------------------------------
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """One self-contained HTML page of a sweep row or a render folder (hull, true and fitted dummies, cameras)."""
+    from torchcap.outputs import output_file
+    from torchcap.view import sources, write_page
+
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise TorchcapError(f"{folder} not found: give a sweep folder or a render folder")
+    out = output_file(args.out, (".html", ".htm"))
+    if (folder / "sweep.toml").is_file():
+        if args.fitted:
+            raise TorchcapError("--fitted is for render folders; a sweep folder holds its own fitted postures")
+        config, wide = sources.load_sweep(folder)
+        row = sources.pick_row(sources.sweep_rows(wide), args.row)
+        seq = sources.sweep_sequence(config, wide, row, args.frames)
+    else:
+        if args.row:
+            raise TorchcapError("--row picks a row of a sweep folder; a render folder has one sequence")
+        seq = sources.render_sequence(folder, args.fitted, args.frames, args.voxel, _bounds(args.bounds))
+    path = write_page([seq], seq.title, out)
+    size = path.stat().st_size
+    print(f"wrote {path}: {len(seq.frames)} frame(s) of {seq.title}, {size / 2**20:.1f} MB; open it in a browser "
+          "(it works offline)")
+    return 0
+
+
+def _add_view(p) -> None:
+    p.add_argument("dir", help="a sweep folder (its rows) or a render folder (calibration, masks, poses.csv)")
+    p.add_argument("--fitted", metavar="FILE.csv",
+                   help="a capture result (CSV of frame + posture parameters) to show beside a render folder's truth")
+    p.add_argument("--row", help="the sweep row to show: its number in the listing, or "
+                                 "motion[,rig[,voxel[,objective]]] (e.g. walk,P1+top,35,improved; default: the first)")
+    p.add_argument("--frames", help="frame range a:b[:step] (frame numbers, b excluded; default: all)")
+    p.add_argument("--voxel", type=float, default=35.0,
+                   help="voxel size in mm of the hull carved from a render folder's masks (default: 35; a sweep "
+                        "row has its own)")
+    p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="carving bounds of a render folder in metres (default: the 4 m x 4 m active area)")
+    p.add_argument("--out", default="view.html", help="the HTML page to write (default: view.html)")
+    p.set_defaults(func=cmd_view)
 
 
 # --- demo ---------------------------------------------------------------------------------
@@ -392,12 +542,13 @@ objective = ["paper", "improved"]
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Walk, P1+top, 50 mm, both objectives: a sweep and its report, compared with the paper's Table 1."""
+    from torchcap.outputs import output_folder
     from torchcap.report import write_report
     from torchcap.report.paper import TABLE1
     from torchcap.report.summary import summary_table
     from torchcap.sweep import load_config, run
 
-    out = Path(args.out)
+    out = output_folder(args.out)
     out.mkdir(parents=True, exist_ok=True)
     config_path = out / "demo.toml"
     config_path.write_text(DEMO_CONFIG if args.frames is None else DEMO_CONFIG.replace(
@@ -421,7 +572,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _add_demo(p) -> None:
-    p.add_argument("--out", default="torchcap-demo", help="output folder (default: torchcap-demo)")
+    p.add_argument("--out", default="torchcap-demo", help="output folder, created if missing (default: torchcap-demo)")
     p.add_argument("--frames", help="a frame range a:b of the walk for a quick look (the paper's row needs all 42)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
@@ -447,38 +598,57 @@ def _rig_help() -> str:
 def _motion_help() -> str:
     from torchcap import bodies
 
-    return "a built-in motion of the body: " + "; ".join(f"{name}: {', '.join(bodies.motion_names(name))}"
-                                                          for name in bodies.names())
+    per_body = {name: bodies.motion_names(name) for name in bodies.names()}
+    if len({frozenset(motions) for motions in per_body.values()}) == 1:
+        return "a built-in motion of the body chosen by --body: " + ", ".join(next(iter(per_body.values())))
+    return "a built-in motion of the body chosen by --body: " + "; ".join(
+        f"{name}: {', '.join(motions)}" for name, motions in per_body.items())
+
+
+def _add_posture_source(p, poses_help: str) -> None:
+    """``--motion NAME`` or ``--poses FILE.csv``, exactly one."""
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--motion", help=_motion_help())
+    source.add_argument("--poses", metavar="FILE.csv",
+                        help="postures from a CSV of frame + the body's parameters, as render and capture write "
+                             "(poses.csv), instead of --motion; " + poses_help)
 
 
 def _add_render(p) -> None:
-    p.add_argument("--motion", required=True, help=_motion_help())
+    _add_posture_source(p, "its frame numbers name the masks")
     p.add_argument("--rig", required=True, help=_rig_help())
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, help="output folder, created if missing")
     p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"),
                    help="image size in pixels (default: 512 512)")
-    p.add_argument("--frames", help="frame range a:b (b excluded)")
+    p.add_argument("--frames", help="frame range a:b (frame numbers, b excluded)")
     _add_body_argument(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_render)
 
 
 def _add_mesh(p) -> None:
-    p.add_argument("--motion", required=True, help=_motion_help())
-    p.add_argument("--frame", type=int, default=0, help="frame of the motion (default: 0)")
-    p.add_argument("--out", required=True, help="mesh file; the suffix picks the format (.ply, .obj, .glb, .stl)")
+    from torchcap.outputs import MESH_SUFFIXES
+
+    _add_posture_source(p, "--frame is then a frame number of the file")
+    p.add_argument("--frame", type=int, default=0, help="frame of the motion, or frame number in --poses (default: 0)")
+    p.add_argument("--out", required=True, help=f"mesh file in an existing folder; the suffix picks the format "
+                                                f"({', '.join(MESH_SUFFIXES)})")
     _add_body_argument(p)
     p.set_defaults(func=cmd_mesh)
 
 
 def _add_report(p) -> None:
     p.add_argument("dir", help="a sweep's --out folder")
+    p.add_argument("--no-views", action="store_true",
+                   help="do not write views.html (the 3D page of every row's best and worst frames)")
     p.set_defaults(func=cmd_report)
 
 
 #: command -> (one-line help, the function adding its arguments, examples); a command's arguments (and the modules their
 #: choices come from) are only built when it runs, so that ``torchcap --help`` and each command start quickly
 COMMANDS = {
-    "render": ("render a built-in motion's silhouettes in a rig (masks, calibration, poses)", _add_render,
+    "render": ("render a motion's silhouettes (built-in, or a poses CSV) in a rig: masks, calibration, poses",
+               _add_render,
                ["torchcap render --motion walk --rig P1+top --out walk",
                 "torchcap render --motion run --rig P1+top --size 640 480 --frames 0:10 --out run"]),
     "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh,
@@ -497,8 +667,11 @@ COMMANDS = {
     "sweep": ("run the cross product of a sweep config (TOML); resumable; writes a report", _add_sweep,
               ["torchcap sweep sweeps/table1.toml --out runs/table1",
                "torchcap sweep sweeps/table4-7.toml --out runs/table4-7 --workers 2"]),
-    "report": ("write DIR/report.md and its figures from a sweep folder", _add_report,
+    "report": ("write DIR/report.md, its figures and views.html (3D) from a sweep folder", _add_report,
                ["torchcap report runs/table1"]),
+    "view": ("a 3D page of a result: hull, true (blue) and fitted (red) dummies, cameras, per-frame errors",
+             _add_view, ["torchcap view runs/table1 --row walk,P1+top,20 --out walk.html",
+                         "torchcap view walk --fitted poses.csv --frames 0:42 --out capture.html"]),
     "demo": ("the main job on the paper's set-up (walk, P1+top, 50 mm, both objectives)", _add_demo,
              ["torchcap demo", "torchcap demo --frames 0:8 --out quick-demo"]),
 }
@@ -520,13 +693,25 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """torchcap's own warnings as ``torchcap: warning: ...``; others as Python shows them."""
+    if Path(filename).resolve().is_relative_to(Path(__file__).resolve().parent):
+        text = str(message)
+        _warn(text[len("torchcap: "):] if text.startswith("torchcap: ") else text)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), "")  # no positional comes before the command
     args = build_parser(only=command).parse_args(argv)
+    from torchcap.progress import show_library_bars
+
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), show_library_bars(not getattr(args, "quiet", False)):
             warnings.simplefilter("default")
+            warnings.showwarning = _show_warning
             return args.func(args)
     except TorchcapError as err:
         print(f"torchcap: error: {err}", file=sys.stderr)

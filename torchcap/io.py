@@ -7,14 +7,20 @@ Layout written by ``torchcap render`` (and what real cameras provide)::
     DIR/masks/<camera name>/<frame>.png  one silhouette per camera and frame
     DIR/poses.csv                        frame, then the 32 posture parameters
 
-``<frame>`` is the frame number in six digits (``000000.png``). A mask pixel is
-set where its value is above half its range: 1-bit, 8/16-bit grey, palette,
-RGB and RGBA PNGs are all read (colour through its grey level, alpha ignored).
+``render`` names frames in six digits (``000000.png``); a mask's frame number is its file name read as a number,
+with or without zeros in front (``7.png``, ``0007.jpg``), and two files of one camera giving the same number
+(``1.png`` and ``01.png``, or ``000001.png`` and ``000001.jpg``) are an error. Masks may be in any format pillow
+reads (PNG, JPEG, TIFF, BMP, ...: :func:`image_suffixes`); other files are skipped and listed
+(:attr:`MaskFiles.skipped`). A mask pixel is set where its value is above half its range: 1-bit, 8/16-bit grey,
+palette, RGB and RGBA images are all read (colour through its grey level, alpha ignored); lossy JPEG edges only
+move the outline by a pixel.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -39,10 +45,10 @@ def read_mask(path: Path) -> tuple[np.ndarray, str]:
     try:
         with Image.open(path) as img:
             img.load()
-            mode = img.mode
+            mode, kind = img.mode, img.format or path.suffix.lstrip(".").upper()
             if mode == "1":
                 array = np.asarray(img, dtype=bool)
-            elif mode in ("I;16", "I;16B", "I;16L", "I"):  # PNG grey is at most 16 bits
+            elif mode in ("I;16", "I;16B", "I;16L", "I"):  # PNG and TIFF grey masks: at most 16 bits
                 array = np.asarray(img).astype(np.int64) > 32767
             elif mode in ("L", "LA"):
                 array = np.asarray(img.getchannel(0)) > 127
@@ -50,7 +56,7 @@ def read_mask(path: Path) -> tuple[np.ndarray, str]:
                 array = np.asarray(img.convert("L")) > 127
     except (OSError, ValueError) as err:
         raise TorchcapError(f"cannot read mask {path}: {err}") from None
-    return np.array(array, dtype=bool), _MODE_NAMES.get(mode, mode)
+    return np.array(array, dtype=bool), f"{_MODE_NAMES.get(mode, mode)} {kind}"
 
 
 def write_mask(mask: torch.Tensor, path: Path) -> None:
@@ -77,13 +83,70 @@ def parse_frames(spec: str | None) -> slice | None:
     return slice(*parts)
 
 
-def mask_frames(masks_dir: Path, rig: Rig) -> list[int]:
-    """Frame numbers present for every camera, after checking folders and frames agree.
+def image_suffixes() -> frozenset[str]:
+    """File suffixes (lower case, with the dot) of the image formats pillow opens."""
+    return _image_suffixes()
+
+
+@cache
+def _image_suffixes() -> frozenset[str]:
+    Image.init()  # every plugin, not only the common ones pillow preloads
+    return frozenset(ext.lower() for ext, fmt in Image.registered_extensions().items() if fmt in Image.OPEN)
+
+
+@dataclass(frozen=True)
+class MaskFiles:
+    """The mask files of a layout's mask folder, found by :func:`find_masks`.
+
+    Attributes:
+        folder: the mask folder.
+        files: per camera name, frame number -> its file.
+        skipped: files left out, each with the reason.
+    """
+
+    folder: Path
+    files: dict[str, dict[int, Path]]
+    skipped: tuple[tuple[Path, str], ...] = ()
+
+    @property
+    def frames(self) -> list[int]:
+        """The frame numbers (every camera has the same ones), ascending."""
+        return sorted(next(iter(self.files.values()))) if self.files else []
+
+    def path(self, camera: str, frame: int) -> Path:
+        return self.files[camera][frame]
+
+
+def _camera_files(folder: Path) -> tuple[dict[int, Path], list[tuple[Path, str]]]:
+    """One camera folder's masks by frame number, and the files skipped with the reason."""
+    suffixes = image_suffixes()
+    files: dict[int, Path] = {}
+    skipped = []
+    for f in sorted(folder.iterdir()):
+        if f.is_dir():
+            skipped.append((f, "a folder"))
+            continue
+        if f.suffix.lower() not in suffixes:
+            skipped.append((f, "not an image format pillow reads"))
+            continue
+        if not (f.stem.isascii() and f.stem.isdigit()):
+            raise TorchcapError(f"mask {f} is not named by its frame number (like 000000.png or 7.jpg)")
+        frame = int(f.stem)
+        if frame in files:
+            raise TorchcapError(f"masks {files[frame]} and {f} both give frame {frame} of camera {folder.name}; "
+                                "keep one")
+        files[frame] = f
+    return files, skipped
+
+
+def find_masks(masks_dir: str | Path, rig: Rig) -> MaskFiles:
+    """The mask files of every camera of ``rig``, after checking folders, names and frames agree.
 
     Raises:
-        TorchcapError: a folder missing for a calibrated camera, a folder without
-            calibration, bad file names, or frames present for some cameras only.
+        TorchcapError: a folder missing for a calibrated camera, a folder without calibration, a file not named
+            by its frame number, two files of one frame, or frames present for some cameras only.
     """
+    masks_dir = Path(masks_dir)
     if not masks_dir.is_dir():
         raise TorchcapError(f"mask folder {masks_dir} not found")
     folders = {p.name for p in masks_dir.iterdir() if p.is_dir()}
@@ -93,40 +156,55 @@ def mask_frames(masks_dir: Path, rig: Rig) -> list[int]:
     extra = sorted(folders - set(rig.names))
     if extra:
         raise TorchcapError(f"mask folder(s) {', '.join(extra)} in {masks_dir} have no camera in the calibration")
-    per_camera = {}
+    files, skipped = {}, []
     for name in rig.names:
-        frames = []
-        for f in sorted((masks_dir / name).glob("*.png")):
-            if not f.stem.isdigit():
-                raise TorchcapError(f"mask {f} is not named by its frame number (like 000000.png)")
-            frames.append(int(f.stem))
-        if not frames:
-            raise TorchcapError(f"mask folder {masks_dir / name} holds no PNG masks")
-        per_camera[name] = set(frames)
+        files[name], left_out = _camera_files(masks_dir / name)
+        skipped += left_out
+        if not files[name]:
+            raise TorchcapError(f"mask folder {masks_dir / name} holds no masks (image files named by frame number)")
+    per_camera = {n: set(f) for n, f in files.items()}
     every = set.intersection(*per_camera.values())
     some = set.union(*per_camera.values())
     if every != some:
         lacking = {n: sorted(some - s)[:5] for n, s in per_camera.items() if some - s}
         detail = "; ".join(f"{n} lacks frame(s) {', '.join(map(str, fr))}" for n, fr in lacking.items())
         raise TorchcapError(f"frames are present for some cameras and not others: {detail}")
-    return sorted(every)
+    return MaskFiles(masks_dir, files, tuple(skipped))
 
 
-def read_masks(masks_dir: str | Path, rig: Rig, frames: list[int]) -> tuple[torch.Tensor, Counter]:
-    """Masks of the given frames for every camera of ``rig``.
+def mask_frames(masks_dir: str | Path, rig: Rig) -> list[int]:
+    """Frame numbers present for every camera (:func:`find_masks`)."""
+    return find_masks(masks_dir, rig).frames
+
+
+def frame_runs(frames: list[int]) -> str:
+    """Ascending frame numbers as runs: ``[3, 4, 9]`` -> ``"3..4, 9"``."""
+    runs: list[list[int]] = []
+    for f in frames:
+        if runs and f == runs[-1][1] + 1:
+            runs[-1][1] = f
+        else:
+            runs.append([f, f])
+    return ", ".join(str(a) if a == b else f"{a}..{b}" for a, b in runs)
+
+
+def read_masks(masks: str | Path | MaskFiles, rig: Rig, frames: list[int]) -> tuple[torch.Tensor, Counter]:
+    """Masks of the given frames for every camera of ``rig``, from a mask folder or its :func:`find_masks`.
 
     Returns:
         ``(T, C, H, W)`` booleans padded to the largest image (False beyond a camera's
         own size) and a count of the formats read.
     """
-    masks_dir = Path(masks_dir)
+    found = masks if isinstance(masks, MaskFiles) else find_masks(masks, rig)
     w_max, h_max = int(rig.sizes[:, 0].max()), int(rig.sizes[:, 1].max())
     out = torch.zeros(len(frames), len(rig), h_max, w_max, dtype=torch.bool)
     formats: Counter = Counter()
     for c, name in enumerate(rig.names):
         w, h = (int(s) for s in rig.sizes[c])
         for t, frame in enumerate(frames):
-            path = masks_dir / name / f"{frame_name(frame)}.png"
+            if frame not in found.files[name]:
+                raise TorchcapError(f"mask folder {found.folder / name} has no mask of frame {frame}")
+            path = found.path(name, frame)
             array, fmt = read_mask(path)
             if array.shape != (h, w):
                 raise TorchcapError(f"mask {path} is {array.shape[1]}x{array.shape[0]} but camera {name} is "
@@ -161,7 +239,10 @@ def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], to
     path = Path(path)
     if not path.is_file():
         raise TorchcapError(f"poses file {path} not found")
-    table = pd.read_csv(path)
+    try:
+        table = pd.read_csv(path)
+    except (ValueError, UnicodeDecodeError) as err:  # pandas' ParserError and EmptyDataError are ValueErrors
+        raise TorchcapError(f"{path} is not a poses CSV (frame + posture parameters): {err}") from None
     for name in bodies.names() if body is None else (body,):
         expected = ["frame"] + parameter_names(name)
         if list(table.columns) == expected:

@@ -64,7 +64,7 @@ class VoxelGrid:
             raise TorchcapError(
                 f"a {voxel_size * 1000:g} mm voxel over these bounds ({shape[0]} x {shape[1]} x {shape[2]} voxels) "
                 f"could need {need / 2**30:.1f} GiB for the hull's boundary, more than half of this machine's "
-                f"{have / 2**30:.0f} GiB; use larger voxels or smaller bounds")
+                f"{have / 2**30:.1f} GiB (the limit: {have / 2**31:.1f} GiB); use larger voxels or smaller bounds")
         return grid
 
     def worst_case_bytes(self) -> int:

@@ -110,10 +110,13 @@ _TRACKING = {
 }
 
 
-def write_report(out: str | Path) -> Path:
-    """Write ``out/report.md`` and its figures; returns the report's path."""
+def write_report(out: str | Path, views: bool = True) -> Path:
+    """Write ``out/report.md`` and its figures, and with ``views`` the 3D page ``out/views.html`` of every row's
+    best and worst frames (:mod:`torchcap.view`; not for a body without a mesh); returns the report's path."""
     out = Path(out)
     config, wide = load(out)
+    views = views and _has_mesh(bodies.make(config.get("body", "simple")))  # a page shows the body's mesh
+    rows = {row: k for k, row in enumerate(_rows(wide))} if views else {}
     plt = _plt()
     body_name = config.get("body", "simple")
     body = bodies.make(body_name)
@@ -144,6 +147,7 @@ def write_report(out: str | Path) -> Path:
             lines += _curves_section(out, plt, motion, objective, group, body.error_column)
             lines += _parts_section(out, plt, motion, objective, group, body_name)
             lines += _overlay_section(out, plt, motion, objective, group, body)
+            lines += _views_links(group, objective, rows)
     lines += _objectives_section(wide, body.error_column)
     lines += _times_section(wide)
     lines += ["## Against the paper", ""]
@@ -158,9 +162,52 @@ def write_report(out: str | Path) -> Path:
     notes = config.get("notes", "").strip()
     if notes:
         lines += ["## Discussion", "", notes, ""]
+    if views:
+        _write_views(out, config, wide, body, title)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _has_mesh(body) -> bool:
+    """Does the body export a mesh (:meth:`~torchcap.bodies.base.Body.posed_mesh`), which the 3D page draws?"""
+    from torchcap.bodies.base import Body
+
+    return type(body).posed_mesh is not Body.posed_mesh
+
+
+def _rows(wide: pd.DataFrame) -> list[tuple]:
+    from torchcap.view.sources import sweep_rows
+
+    return sweep_rows(wide)
+
+
+def _views_links(group, objective, rows: dict) -> list[str]:
+    """One link per configuration to its best and worst frames in ``views.html`` (none without views)."""
+    if not rows:
+        return []
+    links = []
+    for (rig, voxel), g in group.groupby(CONFIG, sort=False):
+        row = (g["motion"].iloc[0], rig, voxel, objective)
+        links.append(f"[{_label(rig, float(voxel))}](views.html#seq={rows[row]})")
+    return ["In 3D, the best and worst frames (hull, true and recovered dummies, cameras): " + ", ".join(links), ""]
+
+
+def _write_views(out: Path, config: dict, wide: pd.DataFrame, body, title: str) -> None:
+    """``views.html``: for every row, its best and worst frames by the body's error measure."""
+    from torchcap.view import write_page
+    from torchcap.view.sources import stored_config, sweep_sequences
+
+    parsed = stored_config(config, out)
+    err = body.error_column
+    requests = []
+    for row in _rows(wide):
+        g = wide[(wide["motion"] == row[0]) & (wide["rig"] == row[1]) & (wide["voxel_mm"] == row[2])
+                 & (wide["objective"] == row[3])]
+        best, worst = int(g.loc[g[err].idxmin(), "frame"]), int(g.loc[g[err].idxmax(), "frame"])
+        name = f"{row[0]}, {_label(row[1], float(row[2]))}, {row[3]}: best and worst frames"
+        requests.append((row, list(dict.fromkeys([best, worst])), name))
+    write_page(sweep_sequences(parsed, wide, requests), f"{title}: best and worst frames", out / "views.html")
 
 
 def _summary_section(motion, objective, group, body_name):

@@ -304,19 +304,27 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
             everything in memory.
         scheduler: address of a Dask scheduler (``tcp://host:8786``): tasks run on its workers.
         workers: start a local Dask cluster with this many worker processes.
-        progress: show a tqdm progress bar.
+        progress: show a progress bar (on stderr, when it is a terminal).
     """
     if not isinstance(config, SweepConfig):
         config = load_config(config)
     store = Store(out, config) if out is not None else None
     if store is not None:
         store.open()
+    try:
+        return _run(config, store, scheduler, workers, progress)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress: bool) -> pd.DataFrame:
     done = store.done() if store is not None else set()
     tasks = plan(config, done)
     total = sum(frame_count(config, t.motion) * len(t.objectives) for t in tasks)
-    from tqdm.auto import tqdm
+    from torchcap.progress import bar as progress_bar
 
-    bar = tqdm(total=total, unit="frame", desc="sweep", disable=not progress, leave=True)
+    bar = progress_bar(total, "sweep", progress, leave=True)  # shown on a terminal only
     finished: list[pd.DataFrame] = []
 
     def keep(task, objective, table):

@@ -3,6 +3,7 @@
 Layout of ``DIR``::
 
     sweep.toml          the config, the settings compared on resume, the code fingerprint
+    sweep.lock          while a sweep runs: its process id, host and start time (:meth:`Store.open`)
     groups/*.csv        one file per finished (task, objective), written atomically
     checkpoints/*.pt    per-frame state of a unit in progress
     results.csv         result_columns(body), rebuilt from groups/
@@ -14,7 +15,10 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import tomllib
+import warnings
+from datetime import datetime
 from pathlib import Path
 
 import pandas as pd
@@ -46,14 +50,74 @@ class Store:
         self.out = Path(out)
         self.groups = self.out / "groups"
         self.checkpoints = self.out / "checkpoints"
+        self.lock = self.out / LOCK_FILE
         self.config = config
+        self._holds_lock = False
 
     def open(self) -> None:
-        """Create the folder, or check that the sweep already in it has the same settings."""
-        import tomli_w
+        """Create the folder, or check that the sweep already in it has the same settings; take its lock.
 
+        The lock (``sweep.lock``: process id, host, start time) keeps a second sweep from writing into the folder
+        while one runs; this process may open the folder again (the command and :func:`~torchcap.sweep.run` both
+        do). A lock left by a process that is gone (same host, process id not alive) is taken over with a
+        warning. :meth:`close` releases it; reading the folder (``torchcap report``) needs no lock.
+        """
         if self.out.exists() and not self.out.is_dir():
             raise TorchcapError(f"--out {self.out} exists and is not a folder")
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._take_lock()
+        try:
+            self._check_and_record()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Release the lock if this store took it (a no-op otherwise, and when called twice)."""
+        if self._holds_lock:
+            if (_read_lock(self.lock) or {}).get("pid") == os.getpid():
+                self.lock.unlink(missing_ok=True)
+            self._holds_lock = False
+
+    def _take_lock(self) -> None:
+        host = socket.gethostname()
+        mine = {"pid": os.getpid(), "host": host, "started": datetime.now().astimezone().isoformat(timespec="seconds")}
+        tmp = self.out / f"{LOCK_FILE}.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps(mine) + "\n")
+        try:
+            for _ in range(3):
+                try:
+                    os.link(tmp, self.lock)  # atomic: fails if a lock exists, and the lock is never seen half-written
+                    self._holds_lock = True
+                    return
+                except FileExistsError:
+                    pass
+                holder = _read_lock(self.lock)
+                if holder is None:
+                    warnings.warn(f"{self.lock} is unreadable; taking it over", stacklevel=3)
+                elif holder.get("host") != host:
+                    raise TorchcapError(
+                        f"{self.out} is in use by a sweep on host {holder.get('host')} (process {holder.get('pid')}, "
+                        f"started {holder.get('started')}); wait for it to finish or use another --out (if that "
+                        f"sweep is gone, delete {self.lock})")
+                elif holder.get("pid") == os.getpid():
+                    return  # this process opened the folder already; whoever took the lock releases it
+                elif _alive(holder.get("pid")):
+                    raise TorchcapError(
+                        f"{self.out} is in use by a running sweep (process {holder.get('pid')} on {host}, started "
+                        f"{holder.get('started')}); wait for it to finish or use another --out (if that process is no "
+                        f"sweep, delete {self.lock})")
+                else:
+                    warnings.warn(f"{self.lock} was left by process {holder.get('pid')}, started "
+                                  f"{holder.get('started')}, which is no longer running; taking it over", stacklevel=3)
+                self.lock.unlink(missing_ok=True)
+            raise TorchcapError(f"could not take the lock {self.lock}: other sweeps keep starting into {self.out}")
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _check_and_record(self) -> None:
+        import tomli_w
+
         stored = self.out / "sweep.toml"
         if stored.is_file():
             previous = tomllib.loads(stored.read_text())
@@ -122,6 +186,32 @@ class Store:
             present = [c for c in columns if c in table.columns]
             _atomic_write(self.out / name, table[present].to_csv(index=False, float_format=f"%.{digits}g"))
         return table
+
+
+#: The lock file of a sweep folder (:meth:`Store.open`).
+LOCK_FILE = "sweep.lock"
+
+
+def _read_lock(path: Path) -> dict | None:
+    """A lock file's contents; None if it is gone or unreadable."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and isinstance(data.get("pid"), int) else None
+
+
+def _alive(pid) -> bool:
+    """Is a process of this id running on this host?"""
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def _drop_none(d: dict) -> dict:

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 import torch
 from torch.autograd.function import once_differentiable
 
+from torchcap.progress import library_bar
+
 DTYPE = torch.float64
 
 
@@ -156,6 +158,7 @@ def build_fields(rest_vertices: torch.Tensor, faces: torch.Tensor, vertex_segmen
     origins, shapes, offsets, sqs, counts, cands, dists = [], [], [], [], [], [], []
     total = 0
     band = spacing * 3 ** 0.5
+    bar = library_bar(n_seg, "mesh dummy: distance lattices (built once, then cached)", unit="segment")
     for j in range(n_seg):
         ids = (fseg == j).nonzero()[:, 0]
         tri = rest_vertices[faces[ids]] - rest_joints[j]  # (T, 3, 3) local
@@ -173,6 +176,8 @@ def build_fields(rest_vertices: torch.Tensor, faces: torch.Tensor, vertex_segmen
         cands.append(ids[near])
         dists.append(dist)
         total += nodes.shape[0]
+        bar.update()
+    bar.close()
     start = torch.cat([torch.zeros(1, dtype=torch.long), torch.cat(counts).cumsum(0)])
     # float16 rounds to nearest within 2^-11 relative, so scaling by 1 - 2^-10 first rounds every value down
     # (below float16's normal range its absolute error, 3e-8 m, is covered by the search's slack)
