@@ -39,9 +39,9 @@ bench: $(STAMP)
 	$(BIN)/torchcap bench all --out reports/bench.md
 
 # The paper reproduced: each sweep config's results and report, recomputed from scratch into reports/<name>/.
-REPORTS := table1 table1-paper-tracking table3 table3-paper-tracking arrangements objectives table4-7
+REPORTS := table1 table1-paper-tracking table3 table3-paper-tracking arrangements objectives table4-7 conditions
 # sweeps with enough batches to spread over two worker processes (a local Dask cluster; the same numbers)
-PARALLEL := table4-7
+PARALLEL := table4-7 conditions
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
 		flags=""; case " $(PARALLEL) " in *" $$name "*) flags="--workers 2";; esac; \

@@ -263,11 +263,38 @@ def test_mask_size_disagrees(walk_dir, tmp_path, capsys):
     assert code == 2 and "P1_2" in err and "100x80" in err and "512x512" in err
 
 
-def test_frames_missing_for_some_cameras(walk_dir, tmp_path, capsys):
+def test_a_camera_without_a_frame_is_left_out_of_it(walk_dir, tmp_path, capsys):
+    """Frame 2 without camera P1_1's mask is carved from the other four (not an empty cone that carves everything
+    away), says so, and the other frames are as before; capture fits it too."""
+    from torchcap.io import read_masks
+
     d = _copy(walk_dir, tmp_path)
     (d / "masks" / "P1_1" / "000002.png").unlink()
-    code, _, err = _carve(capsys, d)
-    assert code == 2 and "P1_1 lacks frame(s) 2" in err
+    code, out, err = _carve(capsys, d, "--json")
+    assert code == 0 and "camera P1_1 has no mask of frame(s) 2; those frames are carved from the other" in err
+    rows = {r["frame"]: r for r in map(json.loads, out.strip().splitlines())}
+    _, full, _ = _carve(capsys, walk_dir, "--json")
+    before = {r["frame"]: r for r in map(json.loads, full.strip().splitlines())}
+    assert rows[2]["missing_cameras"] == ["P1_1"] and rows[1]["missing_cameras"] == []
+    assert rows[1]["volume_m3"] == before[1]["volume_m3"]
+    rig = read_calibration(d / "calibration.toml")
+    keep = [c for c, n in enumerate(rig.names) if n != "P1_1"]
+    masks, _ = read_masks(walk_dir / "masks", rig, [2])
+    expect = carve_reference(masks[0, keep], rig[keep], VoxelGrid.from_bounds(voxel_size=0.05))
+    assert rows[2]["boundary_voxels"] == expect.boundary_voxels > 0
+    assert rows[2]["volume_m3"] >= before[2]["volume_m3"]
+    code, table, err = _carve(capsys, d, "--frames", "2:3")
+    assert code == 0 and "without P1_1" in table
+    code, _, err = run(capsys, "capture", "--calib", d / "calibration.toml", "--masks", d / "masks", "--voxel", 50,
+                       "--frames", "1:3", "--heading", 0, "--objective", "improved", "--out", tmp_path / "fit.csv",
+                       "--quiet")
+    assert code == 0 and "camera P1_1 has no mask of frame(s) 2" in err
+    frames, fitted = read_poses(tmp_path / "fit.csv")
+    assert frames == [1, 2] and torch.isfinite(fitted).all()
+    for name in rig.names:  # a frame no camera has is not a frame of the folder
+        (d / "masks" / name / "000003.png").unlink()
+    code, _, err = _carve(capsys, d, "--frames", "3:4")
+    assert code == 2 and "--frames 3:4 selects none of the frames present" in err
 
 
 def test_camera_that_sees_none_of_the_bounds_warns(walk_dir, capsys):

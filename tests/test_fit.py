@@ -398,10 +398,11 @@ def test_linear_projection_of_samples_equals_project(body_name):
         assert torch.allclose(value, objective._containment(sk), rtol=1e-4 if dtype == torch.float32 else 1e-10)
 
 
-def _containment_reference(objective, poses, tau):
+def _containment_reference(objective, poses, tau, band=0.0):
     """The containment term point by point: pose each sample, project it, read the distance map bilinearly
-    (a point off the image: at the nearest border pixel, plus its distance to the image), metres at its depth,
-    squared or, beyond ``tau`` (if not 0), Huber-linear; the mean over samples and cameras of each row."""
+    (a point off the image: at the nearest border pixel, plus its distance to the image), less the tolerated
+    ``band`` (pixels, never below 0), metres at its depth, squared or, beyond ``tau`` (if not 0), Huber-linear;
+    the mean over samples and cameras of each row."""
     body, rigs = objective.body, objective.rigs
     sk = body(poses)
     out = []
@@ -419,6 +420,7 @@ def _containment_reference(objective, poses, tau):
                 px = ((1 - fu) * (1 - fv) * dmap[v0, u0] + fu * (1 - fv) * dmap[v0, u0 + 1]
                       + (1 - fu) * fv * dmap[v0 + 1, u0] + fu * fv * dmap[v0 + 1, u0 + 1]).item()
                 px += math.hypot(u - cu, v - cv)
+                px = max(px - band, 0.0)
                 m = px * max(z, 1e-3) / rigs.K[b, c, 0, 0].item()
                 total += m * m if tau == 0 or m <= tau else tau * (2 * m - tau)
                 n += 1
@@ -426,10 +428,11 @@ def _containment_reference(objective, poses, tau):
     return torch.tensor(out, dtype=torch.float64)
 
 
-@pytest.mark.parametrize("tau", [0.0, 0.01])
-def test_containment_term_against_pointwise_reference(tau):
-    """The improved objective's containment term (plain squares, and with its Huber threshold) equals the
-    point-by-point definition on postures whose limbs stick out of the silhouettes, with finite gradients."""
+@pytest.mark.parametrize("tau, band", [(0.0, 0.0), (0.01, 0.0), (0.0, 2.5), (0.01, 1.0)])
+def test_containment_term_against_pointwise_reference(tau, band):
+    """The improved objective's containment term (plain squares, with its Huber threshold, with a tolerance band)
+    equals the point-by-point definition on postures whose limbs stick out of the silhouettes, with finite
+    gradients."""
     body, rig = SimpleDummy(), preset("P1+top")
     gen = torch.Generator().manual_seed(3)
     truth = body.standing_pose()[None]
@@ -439,13 +442,16 @@ def test_containment_term_against_pointwise_reference(tau):
     hull = carve(masks, RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
     targets = make_targets([hull] * 2, masks, rig.batch(), [0, 0])
     objective = frame_loss(body, targets, FitConfig(objective="improved", containment_huber_m=tau,
-                                                    samples_per_segment=8, dtype=torch.float64))
+                                                    containment_band_px=band, samples_per_segment=8,
+                                                    dtype=torch.float64))
     value = objective._containment(body(poses))
-    expected = _containment_reference(objective, poses, tau)
+    expected = _containment_reference(objective, poses, tau, band)
     assert (expected > 0).all()
     assert torch.allclose(value, expected, rtol=1e-9, atol=1e-15)
     if tau:  # points beyond the threshold were reached, and pay less than their squares
-        assert (value < _containment_reference(objective, poses, 0.0)).all()
+        assert (value < _containment_reference(objective, poses, 0.0, band)).all()
+    if band:  # the band forgives
+        assert (value < _containment_reference(objective, poses, tau, 0.0)).all()
     p = poses.clone().requires_grad_(True)
     objective._containment(body(p)).sum().backward()
     assert torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0

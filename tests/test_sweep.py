@@ -280,7 +280,7 @@ def test_plan_batches_rows_of_a_motion():
     tasks = plan(config)
     assert [(t.motion, len(t.groups), t.objectives) for t in tasks] == [
         ("walk", 4, ("paper", "improved")), ("run", 4, ("paper", "improved"))]
-    done = {("walk", "P1", 50.0, "paper")}
+    done = {("walk", "P1", 50.0, "ideal", "paper")}
     assert [(t.motion, len(t.groups), t.objectives) for t in plan(config, done)] == [
         ("walk", 3, ("paper",)), ("walk", 4, ("improved",)), ("run", 4, ("paper", "improved"))]
     one = parse_config({"motions": ["walk"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35],
@@ -427,7 +427,8 @@ def test_dask_cluster_gives_the_single_process_numbers(tmp_path):
 def test_dask_hands_out_prepares_then_the_costliest_ready_fit():
     from torchcap.sweep import Task, Unit, next_unit
 
-    walk, run_ = Task("walk", (("P1+top", 50.0),), ("paper", "improved")), Task("run", (("P1+top", 50.0),), ("paper",))
+    walk = Task("walk", (("P1+top", 50.0, "ideal"),), ("paper", "improved"))
+    run_ = Task("run", (("P1+top", 50.0, "ideal"),), ("paper",))
     to_prepare, ready = [run_, walk], set()
     joint, walk_improved, run_paper = Unit((walk, run_), "paper"), Unit((walk,), "improved"), Unit((run_,), "paper")
     units = [joint, walk_improved, run_paper]  # costliest first
@@ -558,3 +559,14 @@ def test_workers_option_runs_a_local_cluster(tmp_path, capsys):
     assert main(["sweep", str(config), "--out", str(tmp_path / "two"), "--workers", "1", "--quiet", "--no-report"]) == 0
     a, b = (pd.read_csv(tmp_path / d / "results.csv") for d in ("one", "two"))
     assert len(a) == 4 and (a[NUMBERS].to_numpy() == b[NUMBERS].to_numpy()).all()
+
+
+def test_every_committed_config_loads_and_has_its_report_target():
+    """The configs of sweeps/ are valid, and `make reports` regenerates each (the Makefile's REPORTS list)."""
+    root = Path(__file__).parents[1]
+    makefile = (root / "Makefile").read_text()
+    listed = next(line for line in makefile.splitlines() if line.startswith("REPORTS :=")).split(":=")[1].split()
+    names = sorted(p.stem for p in (root / "sweeps").glob("*.toml"))
+    assert names and sorted(listed) == names
+    for name in names:
+        load_config(root / "sweeps" / f"{name}.toml")

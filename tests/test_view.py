@@ -1,8 +1,6 @@
 """The 3D viewer: the arrays it shows, the page that carries them, the command, the report's page, a real browser."""
 
 import base64
-import gzip
-import json
 import os
 import re
 import shutil
@@ -20,24 +18,12 @@ from torchcap.cameras.projection import project
 from torchcap.cameras.rig import make_rig
 from torchcap.cli import main
 from torchcap.io import read_poses, write_poses
+from torchcap.testing import page_array as array
+from torchcap.testing import page_json
 from torchcap.view import build_sequence, render_page
 from torchcap.view.scene import frusta, to_mm
 
 ACTIVE = (-2.0, -2.0, 0.0, 2.0, 2.0, 2.2)
-
-
-def page_json(html: str) -> dict:
-    """The data of a page, its blobs inflated to numpy arrays (the browser's decoding, done in Python)."""
-    text = re.search(r'<script type="application/json" id="torchcap-data">(.*?)</script>', html, re.S).group(1)
-    data = json.loads(text)
-    types = {"int16": np.int16, "uint16": np.uint16, "int32": np.int32, "float32": np.float32}
-    data["arrays"] = [np.frombuffer(gzip.decompress(base64.b64decode(b["data"])), dtype=types[b["dtype"]])
-                      for b in data["blobs"]]
-    return data
-
-
-def array(data: dict, ref: dict) -> np.ndarray:
-    return data["arrays"][ref["blob"]].reshape(ref["shape"])
 
 
 # --- the arrays ---------------------------------------------------------------------------------------

@@ -64,6 +64,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     """Render a motion (or a poses file) into the layout of :mod:`torchcap.io` and print a summary."""
     import torch
 
+    from torchcap import conditions
     from torchcap.bodies import make
     from torchcap.cameras import presets as rig_presets
     from torchcap.cameras.calibration import write_calibration
@@ -74,26 +75,37 @@ def cmd_render(args: argparse.Namespace) -> int:
     out = output_folder(args.out)
     body = make(args.body)
     source, frame_ids, poses = _postures(args, body)
+    condition = _render_condition(args)
     rigs = rig_presets.preset_rigs(args.rig, poses, tuple(args.size))
+    given = conditions.calibrated(rigs, condition, args.rig)  # what the studio's calibration says
     (out / "masks").mkdir(parents=True, exist_ok=True)
-    write_calibration(rigs[0], out / "calibration.toml")
+    write_calibration(given[0], out / "calibration.toml")
+    if given is not rigs:
+        write_calibration(rigs[0], out / "calibration_true.toml")
     if rig_presets.is_moving(args.rig):
         (out / "calibration").mkdir(exist_ok=True)
-        for f, rig in zip(frame_ids, rigs):
+        for f, rig in zip(frame_ids, given):
             write_calibration(rig, out / "calibration" / f"{frame_name(f)}.toml")
+    motion, at = _whole_motion(args, body, frame_ids)  # an unsynchronised camera sees between the frames
     write_poses(poses, out / "poses.csv", frame_ids, body=args.body)
     for name in rigs[0].names:
         (out / "masks" / name).mkdir(exist_ok=True)
     start = time.perf_counter()
     seconds = 0.0
     pixels = []
+    missing = 0
     with bar(len(frame_ids), "render", not args.quiet) as shown:
         for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
             t0 = time.perf_counter()
-            sil = body.render(poses[i:i + 8], rigs[i:i + 8])
+            sil = conditions.render(body, motion, at[i:i + 8], rigs[i:i + 8], condition, args.rig)
+            seen = conditions.apply(sil, rigs[i:i + 8], condition, args.rig, source, frame_ids[i:i + 8])
+            sil = seen.masks
             seconds += time.perf_counter() - t0
+            missing += int(seen.missing.sum())
             for k in range(sil.shape[0]):
                 for c, name in enumerate(rigs[0].names):
+                    if seen.missing[k, c]:
+                        continue  # a missing mask is a missing file, as a real studio's would be
                     w, h = (int(s) for s in rigs[i + k].sizes[c])
                     write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
             pixels.append(sil.sum((2, 3)).to(torch.float64))
@@ -106,7 +118,37 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
+    if not condition.is_ideal:
+        changed = ", ".join(f"{k} {v:g}" for k, v in condition.to_dict().items() if v and k != "seed")
+        print(f"  condition {args.condition} ({changed}; seed {condition.seed}): {missing} mask(s) missing"
+              + ("; calibration.toml is the calibration as estimated, calibration_true.toml the true one"
+                 if given is not rigs else ""))
     return 0
+
+
+def _render_condition(args: argparse.Namespace):
+    """The condition set ``render`` applies (``--conditions FILE --condition NAME``; ideal without them)."""
+    from torchcap import conditions
+
+    if (args.conditions is None) != (args.condition is None):
+        raise TorchcapError("--conditions FILE and --condition NAME go together")
+    if args.conditions is None:
+        return conditions.IDEAL
+    condition = conditions.load_condition(args.conditions, args.condition)
+    if condition.clothing_mm:
+        raise TorchcapError(f"--condition {args.condition}: clothing_mm is not supported yet (it needs subjects of "
+                            "other shapes)")
+    return condition
+
+
+def _whole_motion(args: argparse.Namespace, body, frame_ids: list[int]):
+    """The whole motion ``(N, P)`` the chosen frames come from and their positions in it."""
+    from torchcap.io import read_poses
+
+    if args.poses is not None:
+        ids, poses = read_poses(args.poses, args.body)
+        return poses, [ids.index(f) for f in frame_ids]
+    return _motion(body, args.body, args.motion), frame_ids
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
@@ -221,18 +263,21 @@ def cmd_carve(args: argparse.Namespace) -> int:
     with bar(len(frames), "carve", not args.quiet) as shown:
         for start, part, masks, fmt in _read_ahead(found, rig0, frames, args.batch):
             formats = fmt if formats is None else formats + fmt
-            hulls = carve(masks, RigBatch.stack(rigs[start:start + len(part)]), [grid])
+            batch = RigBatch.stack(rigs[start:start + len(part)], found.missing(rig0.names, part))
+            hulls = carve(masks, batch, [grid])
             for frame, hull in zip(part, hulls):
                 connected = hull.connected()
                 n_comp = int(hull.component_labels().max()) + 1 if hull.boundary_voxels else 0
+                gone = _missing_names(found, rig0.names, frame)
                 row = {"frame": frame, "inner_voxels": hull.inner_voxels, "boundary_voxels": hull.boundary_voxels,
                        "volume_m3": round(hull.volume_m3, 9), "connected_volume_m3": round(connected.volume_m3, 9),
-                       "components": n_comp}
+                       "components": n_comp, "missing_cameras": gone}
                 if args.json:
                     echo(json.dumps(row))
                 else:
                     echo(f"{frame:>6} {hull.inner_voxels:>12} {hull.boundary_voxels:>15} {hull.volume_m3:>10.5f} "
-                         f"{connected.volume_m3:>12.5f} {n_comp:>10}")
+                         f"{connected.volume_m3:>12.5f} {n_comp:>10}" + (f"  without {', '.join(gone)}" if gone
+                                                                         else ""))
                 if args.out:
                     (connected if args.connected_only else hull).to_ply(_ply_path(args.out, frame, len(frames) > 1))
                 shown.update()
@@ -265,9 +310,26 @@ def _read_layout(args: argparse.Namespace):
     frames = select_frames(found.frames, args.frames)
     _warn_skipped(found)
     _warn_gaps(found.frames, frames, args.frames, found.folder)
+    _warn_missing(found, rig0.names, frames)
     rigs = read_rigs(args.calib, frames)
     _warn_blind_cameras(rigs[0], bounds)
     return grid, rig0, found, frames, rigs
+
+
+def _warn_missing(found, cameras: list[str], frames: list[int]) -> None:
+    """Name the cameras that lack some of the frames: each such frame is carved and fitted without them."""
+    from torchcap.io import frame_runs
+
+    missing = found.missing(cameras, frames)
+    for c, name in enumerate(cameras):
+        lacking = [f for f, gone in zip(frames, missing[:, c].tolist()) if gone]
+        if lacking:
+            _warn(f"camera {name} has no mask of frame(s) {frame_runs(lacking)}; those frames are carved from the "
+                  "other cameras")
+
+
+def _missing_names(found, cameras: list[str], frame: int) -> list[str]:
+    return [c for c in cameras if frame not in found.files[c]]
 
 
 def _add_carve(p) -> None:
@@ -307,7 +369,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
     def targets():
         for frame, rig in zip(frames, rigs):
             masks, _ = read_masks(found, rig0, [frame])
-            batch = RigBatch.stack([rig])
+            batch = RigBatch.stack([rig], found.missing(rig0.names, [frame]))
             hull = carve(masks, batch, [grid])[0]
             if hull.boundary_voxels == 0:
                 raise TorchcapError(f"frame {frame}: the carved hull is empty; nothing to fit "
@@ -413,8 +475,11 @@ def _print_summary(table, body: str) -> None:
     if summary.empty:
         print("no results")
         return
-    shown = summary[["motion", "rig", "voxel_mm", "objective", "frames", "mean", "std", "min", "max", "paper_mean",
-                     "volume_ratio", "iterations", "fit_ms"]]
+    columns = ["motion", "rig", "voxel_mm", "condition", "objective", "frames", "mean", "std", "min", "max",
+               "paper_mean", "volume_ratio", "iterations", "fit_ms"]
+    if (summary["condition"] == "ideal").all():
+        columns.remove("condition")
+    shown = summary[columns]
     shown = shown.rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
     shown["voxel_mm"] = shown["voxel_mm"].map(lambda v: f"{v:g}")
     measure = error_column(body).replace("_mm", "").replace("_", " ")
@@ -443,8 +508,9 @@ def _sweep(args: argparse.Namespace, config, store) -> int:
     done = store.done()
     tasks = plan(config, done)
     rows = sum(len(t.groups) * len(t.objectives) for t in tasks)
+    axes = f" x {len(config.conditions)} condition(s)" if config.conditions != ("ideal",) else ""
     print(f"sweep {args.config}: {len(config.motions)} motion(s) x {len(config.rigs)} rig(s) x {len(config.voxel_mm)} "
-          f"voxel size(s) x {len(config.objectives)} objective(s); {len(done)} finished, {rows} to run in "
+          f"voxel size(s){axes} x {len(config.objectives)} objective(s); {len(done)} finished, {rows} to run in "
           f"{len(tasks)} batch(es); results in {args.out}", flush=True)
     start = time.perf_counter()
     try:
@@ -622,6 +688,12 @@ def _add_render(p) -> None:
                    help="image size in pixels (default: 512 512)")
     p.add_argument("--frames", help="frame range a:b (frame numbers, b excluded)")
     _add_body_argument(p)
+    p.add_argument("--conditions", metavar="FILE",
+                   help="a TOML file of [condition.NAME] tables (a sweep config, say): render as a real studio "
+                        "would record, with --condition")
+    p.add_argument("--condition", metavar="NAME",
+                   help="the condition set of --conditions to apply: degraded masks (missing ones not written) and "
+                        "the calibration as estimated (the true one in calibration_true.toml)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_render)
 
@@ -650,7 +722,8 @@ COMMANDS = {
     "render": ("render a motion's silhouettes (built-in, or a poses CSV) in a rig: masks, calibration, poses",
                _add_render,
                ["torchcap render --motion walk --rig P1+top --out walk",
-                "torchcap render --motion run --rig P1+top --size 640 480 --frames 0:10 --out run"]),
+                "torchcap render --motion walk --rig P1+top --conditions sweeps/conditions.toml "
+                "--condition realistic --out walk-realistic"]),
     "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh,
              ["torchcap mesh --motion walk --frame 10 --out walk10.ply",
               "torchcap mesh --body mesh --motion gymnastics --out gym.glb"]),

@@ -110,11 +110,15 @@ class MaskFiles:
 
     @property
     def frames(self) -> list[int]:
-        """The frame numbers (every camera has the same ones), ascending."""
-        return sorted(next(iter(self.files.values()))) if self.files else []
+        """The frame numbers some camera has a mask of, ascending."""
+        return sorted(set().union(*self.files.values())) if self.files else []
 
     def path(self, camera: str, frame: int) -> Path:
         return self.files[camera][frame]
+
+    def missing(self, cameras: list[str], frames: list[int]) -> torch.Tensor:
+        """``(T, C)`` True where camera ``cameras[c]`` has no mask of ``frames[t]`` (it is left out of that frame)."""
+        return torch.tensor([[f not in self.files[c] for c in cameras] for f in frames], dtype=torch.bool)
 
 
 def _camera_files(folder: Path) -> tuple[dict[int, Path], list[tuple[Path, str]]]:
@@ -144,7 +148,7 @@ def find_masks(masks_dir: str | Path, rig: Rig) -> MaskFiles:
 
     Raises:
         TorchcapError: a folder missing for a calibrated camera, a folder without calibration, a file not named
-            by its frame number, two files of one frame, or frames present for some cameras only.
+            by its frame number, or two files of one frame. A camera may lack some frames (:meth:`MaskFiles.missing`).
     """
     masks_dir = Path(masks_dir)
     if not masks_dir.is_dir():
@@ -160,15 +164,8 @@ def find_masks(masks_dir: str | Path, rig: Rig) -> MaskFiles:
     for name in rig.names:
         files[name], left_out = _camera_files(masks_dir / name)
         skipped += left_out
-        if not files[name]:
-            raise TorchcapError(f"mask folder {masks_dir / name} holds no masks (image files named by frame number)")
-    per_camera = {n: set(f) for n, f in files.items()}
-    every = set.intersection(*per_camera.values())
-    some = set.union(*per_camera.values())
-    if every != some:
-        lacking = {n: sorted(some - s)[:5] for n, s in per_camera.items() if some - s}
-        detail = "; ".join(f"{n} lacks frame(s) {', '.join(map(str, fr))}" for n, fr in lacking.items())
-        raise TorchcapError(f"frames are present for some cameras and not others: {detail}")
+    if not any(files.values()):
+        raise TorchcapError(f"the camera folders of {masks_dir} hold no masks (image files named by frame number)")
     return MaskFiles(masks_dir, files, tuple(skipped))
 
 
@@ -193,7 +190,8 @@ def read_masks(masks: str | Path | MaskFiles, rig: Rig, frames: list[int]) -> tu
 
     Returns:
         ``(T, C, H, W)`` booleans padded to the largest image (False beyond a camera's
-        own size) and a count of the formats read.
+        own size; all False where a camera lacks the frame, :meth:`MaskFiles.missing`) and a count of the formats
+        read.
     """
     found = masks if isinstance(masks, MaskFiles) else find_masks(masks, rig)
     w_max, h_max = int(rig.sizes[:, 0].max()), int(rig.sizes[:, 1].max())
@@ -203,7 +201,9 @@ def read_masks(masks: str | Path | MaskFiles, rig: Rig, frames: list[int]) -> tu
         w, h = (int(s) for s in rig.sizes[c])
         for t, frame in enumerate(frames):
             if frame not in found.files[name]:
-                raise TorchcapError(f"mask folder {found.folder / name} has no mask of frame {frame}")
+                if not any(frame in found.files[n] for n in rig.names):
+                    raise TorchcapError(f"no camera in {found.folder} has a mask of frame {frame}")
+                continue  # a camera without this frame's mask: left out of it (MaskFiles.missing)
             path = found.path(name, frame)
             array, fmt = read_mask(path)
             if array.shape != (h, w):

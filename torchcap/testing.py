@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from torchcap.bodies.simple.model import SimpleDummy
@@ -96,3 +97,25 @@ def rendered_walk(frames: int, voxel_sizes: tuple[float, ...]):
     sil = body.render(poses, rig)
     hulls = carve(sil, RigBatch.stack([rig] * frames), [VoxelGrid.from_bounds(voxel_size=s) for s in voxel_sizes])
     return body, poses, rig, sil, hulls
+
+
+def page_json(html: str) -> dict:
+    """The data of a viewer page (:mod:`torchcap.view.page`), its blobs inflated to numpy arrays in
+    ``data["arrays"]``: the browser's decoding, done in Python."""
+    import base64
+    import gzip
+    import json
+    import re
+
+    text = re.search(r'<script type="application/json" id="torchcap-data">(.*?)</script>', html, re.S)
+    assert text is not None, "not a torchcap viewer page"
+    data = json.loads(text.group(1))
+    types = {"int16": np.int16, "uint16": np.uint16, "int32": np.int32, "float32": np.float32}
+    data["arrays"] = [np.frombuffer(gzip.decompress(base64.b64decode(b["data"])), dtype=types[b["dtype"]])
+                      for b in data["blobs"]]
+    return data
+
+
+def page_array(data: dict, ref: dict) -> np.ndarray:
+    """The array a page's ``{"blob": k, "shape": [...]}`` reference names (:func:`page_json`'s data)."""
+    return data["arrays"][ref["blob"]].reshape(ref["shape"])

@@ -126,8 +126,10 @@ class RigBatch:
         return bool((self.dist != 0).any())
 
     @staticmethod
-    def stack(rigs: list[Rig]) -> RigBatch:
-        """Stack rigs of possibly different camera counts, padding to the largest."""
+    def stack(rigs: list[Rig], missing=None) -> RigBatch:
+        """Stack rigs of possibly different camera counts, padding to the largest; ``missing`` (per rig, ``(C_k,)``
+        booleans, or a ``(B, C)`` tensor) marks cameras whose masks are missing: they are masked out as padding is,
+        so the carver and the fit leave them out."""
         c_max = max(len(r) for r in rigs)
         b = len(rigs)
         K = torch.eye(3, dtype=DTYPE).repeat(b, c_max, 1, 1)
@@ -141,7 +143,7 @@ class RigBatch:
             c = len(rig)
             K[i, :c], R[i, :c], t[i, :c], dist[i, :c] = rig.K, rig.R, rig.t, rig.dist
             sizes[i, :c] = rig.sizes
-            mask[i, :c] = True
+            mask[i, :c] = True if missing is None else ~torch.as_tensor(missing[i], dtype=torch.bool)[:c]
         return RigBatch(K, R, t, dist, sizes, mask, [list(r.names) for r in rigs])
 
     def index(self, rows: torch.Tensor) -> RigBatch:

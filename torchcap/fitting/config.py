@@ -44,6 +44,10 @@ class FitConfig:
     containment_huber_m: float | None = None
     """Huber threshold of the containment term, metres: a surface point further than this outside a silhouette
     pays linearly, so a limb far outside cannot outweigh the rest; 0 keeps plain squares. None: the preset's."""
+    containment_band_px: float = 0.0
+    """Tolerance of the containment term, pixels: a surface point less than this outside a silhouette costs
+    nothing (beyond, the distance less the band), so segmentation and calibration errors of about this size do
+    not pull the dummy inwards; 0 (the default) is the strict term."""
     huber_m: float = 0.025
     """Huber threshold of the improved objective's hull term, metres: a fixed 25 mm (docs/accuracy.md)."""
     samples_per_segment: int = 48
@@ -113,7 +117,7 @@ class FitConfig:
             raise TorchcapError("smoothness must be zero or positive")
         if int(self.window) < 0:
             raise TorchcapError("window must be 0 (the whole sequence) or a number of frames")
-        for name in ("containment_weight", "containment_huber_m"):
+        for name in ("containment_weight", "containment_huber_m", "containment_band_px"):
             value = getattr(self, name)
             if value is not None and not value >= 0:
                 raise TorchcapError(f"{name} must be zero or positive")

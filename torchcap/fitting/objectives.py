@@ -143,7 +143,8 @@ class ImprovedLoss(FrameLoss):
 
     def _containment(self, sk) -> torch.Tensor:
         """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras; beyond
-        ``containment_huber_m`` (if not 0) a point's cost grows linearly."""
+        ``containment_huber_m`` (if not 0) a point's cost grows linearly; ``containment_band_px`` pixels outside
+        are tolerated."""
         u, v, depth = self._sample_pixels(sk) if self.linear_cameras else self._sample_pixels_reference(sk)
         b, c, p = u.shape
         h, w = self.maps_rows.shape[-2:]
@@ -155,6 +156,9 @@ class ImprovedLoss(FrameLoss):
         sampled = torch.nn.functional.grid_sample(self.maps_rows.reshape(b * c, 1, h, w), grid, mode="bilinear",
                                                   padding_mode="border", align_corners=True).reshape(b, c, p)
         px = sampled + torch.sqrt(off_u * off_u + off_v * off_v + 1e-12) * ((off_u > 0) | (off_v > 0))
+        band = self.config.containment_band_px
+        if band:
+            px = torch.relu(px - band)
         metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
         tau = self.config.containment_huber_m
         cost = metres * metres if tau == 0 else huber_square(metres, tau)

@@ -25,11 +25,12 @@ from torchcap.fitting.config import FitConfig
 from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
 from torchcap.report.summary import error_column, summary_table
 from torchcap.sweep.config import SweepConfig
+from torchcap.sweep.store import with_condition
 
 __all__ = ["write_report", "load", "summary_table", "error_column"]
 
 STAT_LABELS = {"mean": "Mean", "std": "Standard deviation", "variance": "Variance", "min": "Minimum", "max": "Maximum"}
-CONFIG = ["rig", "voxel_mm"]
+CONFIG = ["rig", "voxel_mm", "condition"]
 
 
 def _plt():
@@ -76,8 +77,8 @@ def load(out: str | Path) -> tuple[dict, pd.DataFrame]:
     for path in files.values():
         if not path.is_file():
             raise TorchcapError(f"{path} is missing; rerun the sweep to rebuild it")
-    keys = ["motion", "rig", "voxel_mm", "objective", "frame"]
-    tables = [pd.read_csv(p, dtype={"rig": str}) for p in files.values()]
+    keys = ["motion", "rig", "voxel_mm", "condition", "objective", "frame"]
+    tables = [with_condition(pd.read_csv(p, dtype={"rig": str, "condition": str})) for p in files.values()]
     if tables[0].empty:
         raise TorchcapError(f"{files['results']} holds no rows yet; nothing to report")
     wide = tables[0]
@@ -86,12 +87,12 @@ def load(out: str | Path) -> tuple[dict, pd.DataFrame]:
     return config, wide
 
 
-def _label(rig: str, voxel: float) -> str:
-    return f"{rig}, {voxel:g} mm"
+def _label(rig: str, voxel: float, condition: str = "ideal") -> str:
+    return f"{rig}, {voxel:g} mm" + ("" if condition == "ideal" else f", {condition}")
 
 
-def _configs(group: pd.DataFrame) -> list[tuple[str, float]]:
-    return list(dict.fromkeys(zip(group["rig"], group["voxel_mm"].astype(float))))
+def _configs(group: pd.DataFrame) -> list[tuple[str, float, str]]:
+    return list(dict.fromkeys(zip(group["rig"], group["voxel_mm"].astype(float), group["condition"])))
 
 
 def _stats(e: np.ndarray) -> dict:
@@ -113,8 +114,14 @@ _TRACKING = {
 def write_report(out: str | Path, views: bool = True) -> Path:
     """Write ``out/report.md`` and its figures, and with ``views`` the 3D page ``out/views.html`` of every row's
     best and worst frames (:mod:`torchcap.view`; not for a body without a mesh); returns the report's path."""
+    from torchcap.report.conditions import conditions_section, curves
+    from torchcap.view.sources import stored_config
+
     out = Path(out)
-    config, wide = load(out)
+    config, everything = load(out)
+    sets = dict(stored_config(config, out).condition_sets)
+    on_curves = {n for _, levels in curves(sets).values() for n in levels}
+    wide = everything[~everything["condition"].isin(on_curves)]  # a curve's levels have the conditions section
     views = views and _has_mesh(bodies.make(config.get("body", "simple")))  # a page shows the body's mesh
     rows = {row: k for k, row in enumerate(_rows(wide))} if views else {}
     plt = _plt()
@@ -148,6 +155,7 @@ def write_report(out: str | Path, views: bool = True) -> Path:
             lines += _parts_section(out, plt, motion, objective, group, body_name)
             lines += _overlay_section(out, plt, motion, objective, group, body)
             lines += _views_links(group, objective, rows)
+    lines += conditions_section(out, plt, everything, sets, body.error_column)
     lines += _objectives_section(wide, body.error_column)
     lines += _times_section(wide)
     lines += ["## Against the paper", ""]
@@ -187,9 +195,9 @@ def _views_links(group, objective, rows: dict) -> list[str]:
     if not rows:
         return []
     links = []
-    for (rig, voxel), g in group.groupby(CONFIG, sort=False):
-        row = (g["motion"].iloc[0], rig, voxel, objective)
-        links.append(f"[{_label(rig, float(voxel))}](views.html#seq={rows[row]})")
+    for (rig, voxel, condition), g in group.groupby(CONFIG, sort=False):
+        row = (g["motion"].iloc[0], rig, voxel, objective, condition)
+        links.append(f"[{_label(rig, float(voxel), condition)}](views.html#seq={rows[row]})")
     return ["In 3D, the best and worst frames (hull, true and recovered dummies, cameras): " + ", ".join(links), ""]
 
 
@@ -203,20 +211,21 @@ def _write_views(out: Path, config: dict, wide: pd.DataFrame, body, title: str) 
     requests = []
     for row in _rows(wide):
         g = wide[(wide["motion"] == row[0]) & (wide["rig"] == row[1]) & (wide["voxel_mm"] == row[2])
-                 & (wide["objective"] == row[3])]
+                 & (wide["objective"] == row[3]) & (wide["condition"] == row[4])]
         best, worst = int(g.loc[g[err].idxmin(), "frame"]), int(g.loc[g[err].idxmax(), "frame"])
-        name = f"{row[0]}, {_label(row[1], float(row[2]))}, {row[3]}: best and worst frames"
+        name = f"{row[0]}, {_label(row[1], float(row[2]), row[4])}, {row[3]}: best and worst frames"
         requests.append((row, list(dict.fromkeys([best, worst])), name))
     write_page(sweep_sequences(parsed, wide, requests), f"{title}: best and worst frames", out / "views.html")
 
 
 def _summary_section(motion, objective, group, body_name):
     configs = _configs(group)
-    header = ["statistic"] + [_label(r, v) for r, v in configs]
+    header = ["statistic"] + [_label(*c) for c in configs]
     err = error_column(body_name)
     ours = {c: _stats(g[err].to_numpy(float)) for c, g in group.groupby(CONFIG, sort=False)}
     complete = group["frame"].nunique() == motion_length(body_name, motion)  # the paper's are over whole sequences
-    paper = {c: published(motion, c[0], c[1], body_name) if complete else None for c in configs}
+    paper = {c: published(motion, c[0], c[1], body_name) if complete and c[2] == "ideal" else None
+             for c in configs}
     rows = []
     for stat in STATS:
         cells = [STAT_LABELS[stat]]
@@ -233,7 +242,8 @@ def _summary_section(motion, objective, group, body_name):
     measure = "Vertex error" if err == "vertex_error_mm" else "Posture error"
     caption = (f"{measure} (mm) over {group['frame'].nunique()} frames; "
                + ("in brackets the paper's published value ("
-                  + ", ".join(sorted({SOURCES[(body_name, motion, r, int(v))] for (r, v) in configs if paper[(r, v)]}))
+                  + ", ".join(sorted({SOURCES[(body_name, motion, r, int(v))] for (r, v, c) in configs
+                                      if paper[(r, v, c)]}))
                   + ")." if have_paper else "no published values for these."))
     compared = []
     for c in configs:
@@ -261,15 +271,16 @@ def _volume_section(out, plt, motion, by_motion):
 
 
 def _curves(plt, group, column, ylabel, title, path, log=False):
-    """One panel per voxel size, one line per rig: ``column`` against frame."""
+    """One panel per voxel size, one line per rig and condition: ``column`` against frame."""
     from matplotlib.ticker import MaxNLocator
 
     voxels = list(dict.fromkeys(group["voxel_mm"].astype(float)))
     fig, axes = plt.subplots(1, len(voxels), figsize=(4.6 * len(voxels) + 1.2, 3.6), squeeze=False, sharey=True)
     for ax, voxel in zip(axes[0], voxels):
         part = group[group["voxel_mm"].astype(float) == voxel]
-        for rig, g in part.groupby("rig", sort=False):
-            ax.plot(g["frame"], g[column], marker=".", lw=1.2, label=rig, ls="--" if "+top" in rig else "-")
+        for (rig, condition), g in part.groupby(["rig", "condition"], sort=False):
+            label = rig if condition == "ideal" else f"{rig}, {condition}"
+            ax.plot(g["frame"], g[column], marker=".", lw=1.2, label=label, ls="--" if "+top" in rig else "-")
         ax.set_title(f"{voxel:g} mm voxels")
         ax.set_xlabel("frame")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
@@ -315,7 +326,7 @@ def _parts_section(out, plt, motion, objective, group, body_name):
     rows = [[_label(*c)] + [f"{v:.1f}" for v in means[i]] for i, c in enumerate(configs)]
     complete = group["frame"].nunique() == motion_length(body_name, motion)
     for c in configs:
-        table2 = published_parts(motion, c[0], c[1], body_name) if complete else None
+        table2 = published_parts(motion, c[0], c[1], body_name) if complete and c[2] == "ideal" else None
         if table2:
             rows.append([f"paper (Table 2), {_label(*c)}"] + [f"{table2[n]:.1f}" for n in names])
     return (["Mean segment (axis) error per body part (mm):", ""] + _md_table(["rig, voxel"] + list(names), rows)
@@ -377,8 +388,8 @@ def _objectives_section(wide, err):
     if len(objectives) < 2:
         return []
     rows = []
-    for (m, r, v), g in wide.groupby(["motion", "rig", "voxel_mm"], sort=False):
-        cells = [m, _label(r, float(v))]
+    for (m, r, v, c), g in wide.groupby(["motion", "rig", "voxel_mm", "condition"], sort=False):
+        cells = [m, _label(r, float(v), c)]
         for o in objectives:
             e = g.loc[g["objective"] == o, err].to_numpy(float)
             cells.append(f"{e.mean():.2f} / {e.max():.2f}" if len(e) else "-")
@@ -390,8 +401,8 @@ def _objectives_section(wide, err):
 
 def _times_section(wide):
     rows = []
-    for (m, r, v, o), g in wide.groupby(["motion", "rig", "voxel_mm", "objective"], sort=False):
-        rows.append([m, _label(r, float(v)), o, f"{g['render_ms'].mean():.1f}", f"{g['carve_ms'].mean():.1f}",
+    for (m, r, v, c, o), g in wide.groupby(["motion", "rig", "voxel_mm", "condition", "objective"], sort=False):
+        rows.append([m, _label(r, float(v), c), o, f"{g['render_ms'].mean():.1f}", f"{g['carve_ms'].mean():.1f}",
                      f"{g['fit_ms'].median():.0f}", f"{g['iterations'].mean():.0f}",
                      f"{g['hypotheses'].mean():.2f}" if "hypotheses" in g else "-",
                      f"{int(g['recoveries'].sum())}" if "recoveries" in g else "-"])

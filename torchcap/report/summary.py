@@ -17,17 +17,19 @@ def error_column(body: str) -> str:
 
 
 def summary_table(table: pd.DataFrame, body: str) -> pd.DataFrame:
-    """Per (motion, rig, voxel, objective) of a results table of the body named ``body``: the paper's statistics
-    of its error measure (:func:`error_column`), the published mean where the paper has one, volume ratio and
-    times."""
+    """Per (motion, rig, voxel, condition, objective) of a results table of the body named ``body``: the paper's
+    statistics of its error measure (:func:`error_column`), the published mean where the paper has one (ideal
+    conditions), volume ratio and times."""
+    from torchcap.sweep.store import with_condition
+
     rows = []
-    keys = ["motion", "rig", "voxel_mm", "objective"]
+    keys = ["motion", "rig", "voxel_mm", "condition", "objective"]
     column = error_column(body)
-    for (m, r, v, o), g in table.groupby(keys, sort=False):
+    for (m, r, v, c, o), g in with_condition(table).groupby(keys, sort=False):
         e = g[column].to_numpy(dtype=float)
         whole = len(g) == motion_length(body, m)
-        paper = published(m, r, v, body) if whole else None  # published over whole sequences
-        rows.append({"motion": m, "rig": r, "voxel_mm": v, "objective": o, "frames": len(g),
+        paper = published(m, r, v, body) if whole and c == "ideal" else None  # over whole sequences, ideal
+        rows.append({"motion": m, "rig": r, "voxel_mm": v, "condition": c, "objective": o, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
                      "posture_mean": g["posture_error_mm"].mean(),
                      "paper_mean": paper["mean"] if paper else float("nan"),

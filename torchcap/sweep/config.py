@@ -13,6 +13,11 @@ Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
     frames = "0:42"                   # a frame range of every motion (default: all frames)
     components = "connected"          # fit each hull's largest component, as the paper's tracker (or "all")
 
+    conditions = ["ideal", "noisy"]   # real-world condition sets, one more axis ("ideal" built in, the default)
+
+    [condition.noisy]                 # a set's magnitudes (torchcap.conditions.Condition), each 0 by default
+    mask_jitter_px = 1.0
+
     [fit]                             # FitConfig fields; objective may be a list
     objective = ["paper", "improved"]
 
@@ -34,6 +39,7 @@ from typing import Any
 
 from torchcap.bodies import motion_length, motion_names, segment_names
 from torchcap.bodies import names as body_names
+from torchcap.conditions.spec import IDEAL, Condition, parse_conditions
 from torchcap.errors import TorchcapError
 from torchcap.fitting import FitConfig, objective_names
 
@@ -60,10 +66,18 @@ class SweepConfig:
     fit: dict = field(default_factory=dict)
     """FitConfig options other than the objective."""
     rows_per_task: int = 0
+    conditions: tuple[str, ...] = ("ideal",)
+    """The condition sets swept over, in order."""
+    condition_sets: tuple[tuple[str, Condition], ...] = ()
+    """The ``[condition.NAME]`` definitions (``ideal`` is built in)."""
     title: str = ""
     notes: str = ""
     base: str = "."
     """Folder that relative rig paths are resolved against (the config file's)."""
+
+    def condition(self, name: str) -> Condition:
+        """The condition set named ``name``."""
+        return IDEAL if name == "ideal" else dict(self.condition_sets)[name]
 
     def fit_config(self, objective: str) -> FitConfig:
         values = dict(self.fit)
@@ -79,9 +93,12 @@ class SweepConfig:
 
     def settings(self) -> dict:
         """Everything that changes a row's numbers except the lists swept over (compared on resume)."""
-        return {"body": self.body, "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
-                "frames": self.frames, "components": self.components, "fit": {k: self.fit[k] for k in sorted(self.fit)},
-                "rows_per_task": self.rows_per_task}
+        settings = {"body": self.body, "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+                    "frames": self.frames, "components": self.components,
+                    "fit": {k: self.fit[k] for k in sorted(self.fit)}, "rows_per_task": self.rows_per_task}
+        if self.condition_sets:  # a set's magnitudes change its rows (absent: the settings of older sweeps)
+            settings["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
+        return settings
 
     def to_toml(self) -> dict:
         out = {"title": self.title, "body": self.body, "motions": list(self.motions), "rigs": list(self.rigs),
@@ -91,6 +108,9 @@ class SweepConfig:
                "notes": self.notes, "base": self.base}
         if self.frames is not None:
             out["frames"] = self.frames
+        if self.conditions != ("ideal",):
+            out["conditions"] = list(self.conditions)
+            out["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
         return out
 
 
@@ -133,7 +153,7 @@ def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: 
 def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
     """Validate a config given as a dict (the parsed TOML)."""
     known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
-             "fit", "run"}
+             "conditions", "condition", "fit", "run"}
     for key in raw:
         if key not in known:
             raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
@@ -195,10 +215,12 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     rows = run.get("rows_per_task", 0)
     if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
         _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
+    sets = parse_conditions(raw.get("conditions"), raw.get("condition"), where)
     config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
                          image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
-                         fit=fit, rows_per_task=rows, title=raw.get("title", ""), notes=raw.get("notes", ""),
-                         base=str(base))
+                         fit=fit, rows_per_task=rows, conditions=tuple(sets),
+                         condition_sets=tuple((n, c) for n, c in sets.items() if n != "ideal"),
+                         title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config
 

@@ -1,6 +1,6 @@
 """A sweep's plan: the tasks (rendered and carved once) and the units (batched fits) still to run.
 
-A :class:`Task` is one motion, a batch of its (rig, voxel) groups and the objectives still to fit for them;
+A :class:`Task` is one motion, a batch of its (rig, voxel, condition) groups and the objectives still to fit for them;
 :func:`plan` lists them, given what is already done. A :class:`Unit` is one batched fit of one objective for the
 rows of one or more tasks (:func:`units_of`). Both lists are pure functions of the config and of what is done,
 so the same rows are batched together on one process, on Dask workers and after a resume.
@@ -18,27 +18,34 @@ from torchcap.sweep.config import SweepConfig, _frame_ids
 
 @dataclass(frozen=True)
 class Task:
-    """One batch: a motion, its (rig, voxel_mm) groups and the objectives to fit for them."""
+    """One batch: a motion, its (rig, voxel_mm, condition) groups and the objectives to fit for them."""
 
     motion: str
-    groups: tuple[tuple[str, float], ...]
+    groups: tuple[tuple[str, float, str], ...]
     objectives: tuple[str, ...]
 
+    @property
+    def studios(self) -> list[tuple[str, str]]:
+        """The (rig, condition) pairs of its groups, in order: each is rendered and degraded once."""
+        return list(dict.fromkeys((r, c) for r, _, c in self.groups))
+
     def key(self, objective: str, config: SweepConfig) -> str:
-        """File stem of this task's output for one objective (stable across runs of the same config)."""
-        text = json.dumps([self.motion, objective, [list(g) for g in self.groups], config.settings()], sort_keys=True)
+        """File stem of this task's output for one objective (stable across runs of the same config; an ideal
+        group is named as before conditions existed, so older folders resume)."""
+        groups = [[r, v] if c == "ideal" else [r, v, c] for r, v, c in self.groups]
+        text = json.dumps([self.motion, objective, groups, config.settings()], sort_keys=True)
         return f"{self.motion}-{objective}-{hashlib.sha1(text.encode()).hexdigest()[:12]}"
 
 
 def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
-    """The tasks still to run, given the ``(motion, rig, voxel_mm, objective)`` units already ``done``."""
+    """The tasks still to run, given the ``(motion, rig, voxel_mm, condition, objective)`` units already ``done``."""
     done = done or set()
     tasks = []
     for motion in config.motions:
         pending: dict[tuple, list[str]] = {}
         for objective in config.objectives:
-            groups = tuple((r, v) for r in config.rigs for v in config.voxel_mm
-                           if (motion, r, v, objective) not in done)
+            groups = tuple((r, v, c) for r in config.rigs for v in config.voxel_mm for c in config.conditions
+                           if (motion, r, v, c, objective) not in done)
             if groups:
                 pending.setdefault(groups, []).append(objective)
         for groups, objectives in pending.items():

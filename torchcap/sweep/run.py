@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 import torch
 
+from torchcap.cameras import RigBatch
 from torchcap.errors import TorchcapError
 from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, load_config
 from torchcap.sweep.plan import Task, Unit, frame_count, plan, units_of
@@ -74,38 +75,77 @@ def _stack_masks(masks: list[torch.Tensor]) -> torch.Tensor:
 
 @dataclass
 class Prepared:
-    """What every objective of a task fits to: the true postures, the rigs, silhouettes and hulls, and the
-    render and carve times (:func:`prepare_task`). ``fit_hulls`` are what the fits see: each hull's largest
-    component with ``components = "connected"`` (cut once for all objectives), else ``hulls`` themselves."""
+    """What every objective of a task fits to: the true postures, each studio's (rig under a condition) rigs as
+    given to the carver and the fit, silhouettes, missing masks and hulls, and the render and carve times
+    (:func:`prepare_task`). ``fit_hulls`` are what the fits see: each hull's largest component with
+    ``components = "connected"`` (cut once for all objectives), else ``hulls`` themselves."""
 
     poses: torch.Tensor  # (T, 32) true postures of the fitted frames
     frame_ids: list[int]
-    rigs: dict  # rig spec -> its per-frame rigs
-    rig_names: list[str]
-    masks: torch.Tensor  # (T, R, C, H, W)
+    rigs: dict  # (rig spec, condition) -> its per-frame rigs as calibrated (the true ones in ideal conditions)
+    studios: list[tuple[str, str]]  # the (rig spec, condition) pairs, in the order of masks' second axis
+    masks: torch.Tensor  # (T, S, C, H, W) the silhouettes as segmented
+    missing: torch.Tensor  # (T, S, C) True where a camera's mask is missing: it is left out of carving and fit
     volumes: torch.Tensor  # (T,) true volumes
-    hulls: dict  # (rig, voxel) -> per-frame hulls
+    hulls: dict  # (rig, voxel, condition) -> per-frame hulls
     fit_hulls: dict  # the same keys
-    render_ms: dict
-    carve_ms: dict
+    render_ms: dict  # (rig, condition) -> ms per frame (rendering and the condition's segmentation errors)
+    carve_ms: dict  # (rig, voxel, condition) -> ms per frame
+
+    def gone(self, studio: tuple[str, str], frame: int) -> torch.Tensor:
+        """``(C,)`` the studio's cameras whose masks are missing at the ``frame``-th fitted frame."""
+        return self.missing[frame, self.studios.index(studio)]
+
+
+def _renders_differently(condition) -> bool:
+    """Does the condition change what the cameras record (timing, shadow, clothing), not only its processing?"""
+    return bool(condition.sync_frames or condition.shadow_m or condition.clothing_mm)
 
 
 def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
-    """Render and carve every frame of one task (shared by its objectives); ``body`` None makes the config's."""
+    """Render every studio of one task, degrade its masks and calibration by its condition
+    (:mod:`torchcap.conditions`) and carve (shared by its objectives); ``body`` None makes the config's."""
+    from torchcap import conditions
     from torchcap.bodies import make
 
     body = make(config.body) if body is None else body
     all_poses = body.motion(task.motion)
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
-    rig_names = list(dict.fromkeys(r for r, _ in task.groups))
-    rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in rig_names}
-    masks, render_ms = _render_rigs(body, poses, rigs, rig_names)  # (T, R, C, H, W)
-    hulls, carve_ms = _carve_groups(config, task, rigs, rig_names, masks)
-    fit_hulls = ({g: [h.connected() for h in hs] for g, hs in hulls.items()} if config.components == "connected"
-                 else hulls)
-    return Prepared(poses, frame_ids, rigs, rig_names, masks, body.true_volume(poses), hulls, fit_hulls, render_ms,
-                    carve_ms)
+    studios = task.studios
+    specs = list(dict.fromkeys(r for r, _ in studios))
+    true_rigs = {spec: _rigs_for(config, spec, poses, frame_ids) for spec in specs}
+    plain = [spec for spec in specs if any(r == spec and not _renders_differently(config.condition(c))
+                                           for r, c in studios)]
+    ideal, ideal_ms = _render_rigs(body, poses, true_rigs, plain) if plain else (None, dict[str, float]())
+    masks, missing, given, render_ms = [], [], {}, {}
+    for spec, name in studios:
+        condition = config.condition(name)
+        t0 = time.perf_counter()
+        if _renders_differently(condition):
+            seen = conditions.render(body, all_poses, frame_ids, true_rigs[spec], condition, spec)
+        else:
+            assert ideal is not None
+            seen = ideal[:, plain.index(spec), :len(true_rigs[spec][0])]
+        if condition.is_ideal:
+            out = conditions.Degraded(seen, true_rigs[spec], torch.zeros(seen.shape[:2], dtype=torch.bool))
+        else:
+            out = conditions.apply(seen, true_rigs[spec], condition, spec, task.motion, frame_ids)
+        extra = 0.0 if condition.is_ideal else 1000 * (time.perf_counter() - t0) / len(frame_ids)
+        masks.append(out.masks)
+        missing.append(out.missing)
+        given[(spec, name)] = out.rigs
+        render_ms[(spec, name)] = extra + (0.0 if _renders_differently(condition) else ideal_ms[spec])
+    cameras = max(m.shape[1] for m in missing)
+    gone = torch.zeros(len(frame_ids), len(studios), cameras, dtype=torch.bool)
+    for s, m in enumerate(missing):
+        gone[:, s, :m.shape[1]] = m
+    prepared = Prepared(poses, frame_ids, given, studios, _pad_masks(masks), gone, body.true_volume(poses), {}, {},
+                        render_ms, {})
+    prepared.hulls, prepared.carve_ms = _carve_groups(config, task, prepared)
+    prepared.fit_hulls = ({g: [h.connected() for h in hs] for g, hs in prepared.hulls.items()}
+                          if config.components == "connected" else prepared.hulls)
+    return prepared
 
 
 def fit_unit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | Path | None = None,
@@ -142,23 +182,26 @@ def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
     return _pad_masks([sils[spec] for spec in rig_names]), render_ms
 
 
-def _carve_groups(config: SweepConfig, task: Task, rigs: dict, rig_names: list[str], masks: torch.Tensor):
-    """The hulls of every (rig, voxel) group at every frame, and the carve ms per frame of each group."""
-    from torchcap.cameras import RigBatch
+def _carve_groups(config: SweepConfig, task: Task, prepared: Prepared):
+    """The hulls of every (rig, voxel, condition) group at every frame, and the carve ms per frame of each."""
     from torchcap.carving.carve import carve
     from torchcap.carving.grid import VoxelGrid
 
-    n_frames = masks.shape[0]
+    n_frames = prepared.masks.shape[0]
     hulls, carve_ms = {}, {}
-    for spec, voxel in task.groups:
+    for spec, voxel, name in task.groups:
         grid = VoxelGrid.from_bounds(config.carve_bounds, voxel / 1000.0)
-        r = rig_names.index(spec)
+        s = prepared.studios.index((spec, name))
+        cameras = len(prepared.rigs[(spec, name)][0])
         t0 = time.perf_counter()
         out = []
         for i in range(0, n_frames, 16):  # 16 frames per call bounds memory
-            out += carve(masks[i:i + 16, r, :len(rigs[spec][0])], RigBatch.stack(rigs[spec][i:i + 16]), [grid])
-        carve_ms[(spec, voxel)] = 1000 * (time.perf_counter() - t0) / n_frames
-        hulls[(spec, voxel)] = out
+            part = slice(i, i + 16)
+            rigs = prepared.rigs[(spec, name)][part]
+            gone = [prepared.gone((spec, name), f) for f in range(i, i + len(rigs))]
+            out += carve(prepared.masks[part, s, :cameras], RigBatch.stack(rigs, gone), [grid])
+        carve_ms[(spec, voxel, name)] = 1000 * (time.perf_counter() - t0) / n_frames
+        hulls[(spec, voxel, name)] = out
     return hulls, carve_ms
 
 
@@ -171,7 +214,6 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     ``fit_ms (T,)``, the batch's wall time per frame divided by the rows in the batch.
     """
     from torchcap.bodies import initial_heading
-    from torchcap.cameras import RigBatch
     from torchcap.fitting import capture, make_targets
     from torchcap.fitting import objective as objective_spec
 
@@ -206,10 +248,11 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
             if not needs_silhouettes:
                 yield rows[f], make_targets(hs, connected=False)
                 continue
-            names = [(i, r) for i in live[f] for r in prepared[i].rig_names]
-            batch = RigBatch.stack([prepared[i].rigs[r][f] for i, r in names])
+            names = [(i, st) for i in live[f] for st in prepared[i].studios]
+            batch = RigBatch.stack([prepared[i].rigs[st][f] for i, st in names],
+                                   [prepared[i].gone(st, f) for i, st in names])
             masks = _stack_masks([prepared[i].masks[f] for i in live[f]])
-            view = [names.index((i, r)) for i in live[f] for r, _ in tasks[i].groups]
+            view = [names.index((i, (r, c))) for i in live[f] for r, _, c in tasks[i].groups]
             yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False)
 
     unsaved: list[int] = []  # rows of the frames recorded since the last checkpoint
@@ -263,22 +306,22 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
     then any others (the mesh dummy's vertex error, its measure in the paper's section 4.4) beside it.
     """
     tables = []
-    for b, (spec, voxel) in enumerate(task.groups):
+    for b, (spec, voxel, name) in enumerate(task.groups):
         recovered = fitted["poses"][:, b]
         parts = body.part_errors(poses, recovered).numpy()
         errors = body.errors(poses, recovered)
-        hs = hulls[(spec, voxel)]
+        hs = hulls[(spec, voxel, name)]
         volume = [h.volume_m3 for h in hs]
         table = pd.DataFrame({
-            "motion": task.motion, "rig": spec, "n_cameras": len(rigs[spec][0]), "voxel_mm": voxel,
-            "objective": objective, "frame": frame_ids,
+            "motion": task.motion, "rig": spec, "n_cameras": len(rigs[(spec, name)][0]), "voxel_mm": voxel,
+            "condition": name, "objective": objective, "frame": frame_ids,
             "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
             "posture_error_mm": errors["posture_error_mm"].numpy(), "objective_D": fitted["D"][:, b].numpy(),
             "iterations": fitted["iterations"][:, b].numpy(), "recoveries": fitted["recoveries"][:, b].numpy(),
             "hypotheses": fitted["hypotheses"][:, b].numpy(),
             "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
             "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
-            "render_ms": render_ms[spec], "carve_ms": carve_ms[(spec, voxel)],
+            "render_ms": render_ms[(spec, name)], "carve_ms": carve_ms[(spec, voxel, name)],
             "fit_ms": fitted["fit_ms"],
         })
         for k, column in enumerate(c for c in body.error_columns if c != "posture_error_mm"):

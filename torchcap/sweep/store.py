@@ -30,7 +30,8 @@ from torchcap.sweep.config import SweepConfig
 from torchcap.sweep.plan import Task, frame_count
 
 #: Columns of results.csv every body has, in order (``objective`` names the fitting objective).
-RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame", "volume_ratio", "posture_error_mm",
+RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame", "volume_ratio",
+                  "posture_error_mm",
                   "objective_D", "iterations", "recoveries", "hypotheses", "inner_voxels", "boundary_voxels",
                   "hull_volume_m3", "true_volume_m3", "render_ms", "carve_ms", "fit_ms"]
 
@@ -150,7 +151,8 @@ class Store:
         files = sorted(self.groups.glob("*.csv"))
         if not files:
             return pd.DataFrame(columns=RESULT_COLUMNS)
-        table = pd.concat([pd.read_csv(f, dtype={"rig": str}) for f in files], ignore_index=True)
+        table = pd.concat([with_condition(pd.read_csv(f, dtype={"rig": str, "condition": str})) for f in files],
+                          ignore_index=True)
         return _ordered(table, self.config)
 
     def done(self) -> set:
@@ -158,9 +160,9 @@ class Store:
         if table.empty:
             return set()
         units = set()
-        for (m, r, v, o), g in table.groupby(["motion", "rig", "voxel_mm", "objective"]):
+        for (m, r, v, c, o), g in table.groupby(["motion", "rig", "voxel_mm", "condition", "objective"]):
             if len(g) == frame_count(self.config, m):
-                units.add((m, r, float(v), o))
+                units.add((m, r, float(v), c, o))
         return units
 
     def save(self, task: Task, objective: str, table: pd.DataFrame) -> None:
@@ -177,7 +179,7 @@ class Store:
     def write_csvs(self) -> pd.DataFrame:
         """``results.csv``, ``parts.csv`` and ``poses.csv`` from the group files; returns the wide table."""
         table = self.wide()
-        keys = ["motion", "rig", "n_cameras", "voxel_mm", "objective", "frame"]
+        keys = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame"]
         # results keep 10 significant digits; part errors (mm) and parameters (m, rad) 7, i.e. below a micrometre
         body = self.config.body
         results = result_columns(body)
@@ -224,16 +226,26 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def with_condition(table: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with its ``condition`` column; rows written before conditions existed were ideal."""
+    if "condition" not in table.columns:
+        table = table.copy()
+        table.insert(table.columns.get_loc("voxel_mm") + 1 if "voxel_mm" in table.columns else 0, "condition",
+                     "ideal")
+    return table
+
+
 def _ordered(table: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
-    """Rows in config order: motion, rig, voxel, objective, frame (rows of dropped config entries last)."""
+    """Rows in config order: motion, rig, voxel, condition, objective, frame (rows of dropped entries last)."""
     def rank(values, order):
         index = {v: i for i, v in enumerate(order)}
         return values.map(lambda v: index.get(v, len(order)))
 
     table = table.assign(_m=rank(table["motion"], config.motions), _r=rank(table["rig"], config.rigs),
                          _v=rank(table["voxel_mm"].astype(float), config.voxel_mm),
+                         _c=rank(table["condition"], config.conditions),
                          _o=rank(table["objective"], config.objectives))
-    table = table.sort_values(["_m", "motion", "_r", "rig", "_v", "voxel_mm", "_o", "objective", "frame"],
-                              kind="stable")
-    return table.drop(columns=["_m", "_r", "_v", "_o"]).reset_index(drop=True)
+    table = table.sort_values(["_m", "motion", "_r", "rig", "_v", "voxel_mm", "_c", "condition", "_o", "objective",
+                               "frame"], kind="stable")
+    return table.drop(columns=["_m", "_r", "_v", "_c", "_o"]).reset_index(drop=True)
 

@@ -15,19 +15,21 @@ import torch
 from torchcap.errors import TorchcapError
 from torchcap.view.scene import Sequence, build_sequence
 
-ROW_KEYS = ("motion", "rig", "voxel_mm", "objective")
+ROW_KEYS = ("motion", "rig", "voxel_mm", "objective", "condition")
 
 
-def _carve(masks: torch.Tensor, rigs: list, bounds, voxel_mm: float) -> list:
-    """Hulls of ``(T, C, H, W)`` masks seen by per-frame rigs (16 frames per call bounds memory)."""
+def _carve(masks: torch.Tensor, rigs: list, bounds, voxel_mm: float, missing: torch.Tensor | None = None) -> list:
+    """Hulls of ``(T, C, H, W)`` masks seen by per-frame rigs, cameras ``missing`` ``(T, C)`` left out (16 frames
+    per call bounds memory)."""
     from torchcap.cameras import RigBatch
     from torchcap.carving.carve import carve
     from torchcap.carving.grid import VoxelGrid
 
     grid = VoxelGrid.from_bounds(bounds, voxel_mm / 1000.0)
+    gone = torch.zeros(masks.shape[:2], dtype=torch.bool) if missing is None else missing
     hulls = []
     for i in range(0, masks.shape[0], 16):
-        hulls += carve(masks[i:i + 16], RigBatch.stack(rigs[i:i + 16]), [grid])
+        hulls += carve(masks[i:i + 16], RigBatch.stack(rigs[i:i + 16], gone[i:i + 16]), [grid])
     return hulls
 
 
@@ -35,18 +37,18 @@ def _carve(masks: torch.Tensor, rigs: list, bounds, voxel_mm: float) -> list:
 
 
 def sweep_rows(wide: pd.DataFrame) -> list[tuple]:
-    """The (motion, rig, voxel_mm, objective) rows of a sweep's table, in its order."""
+    """The (motion, rig, voxel_mm, objective, condition) rows of a sweep's table, in its order."""
     return list(dict.fromkeys(zip(*(wide[k] for k in ROW_KEYS))))
 
 
 def _row_label(row: tuple) -> str:
-    motion, rig, voxel, objective = row
-    return f"{motion},{rig},{float(voxel):g},{objective}"
+    motion, rig, voxel, objective, condition = row
+    return f"{motion},{rig},{float(voxel):g},{objective},{condition}"
 
 
 def pick_row(rows: list[tuple], spec: str | None) -> tuple:
-    """The row named by ``--row``: its position in the listing, or leading fields ``motion[,rig[,voxel[,objective]]]``
-    (the first row that matches); None: the first row."""
+    """The row named by ``--row``: its position in the listing, or leading fields
+    ``motion[,rig[,voxel[,objective[,condition]]]]`` (the first row that matches); None: the first row."""
     if spec is None:
         return rows[0]
     listing = "; ".join(f"{i}: {_row_label(r)}" for i, r in enumerate(rows))
@@ -63,9 +65,10 @@ def pick_row(rows: list[tuple], spec: str | None) -> tuple:
 
 
 def _row_table(wide: pd.DataFrame, row: tuple) -> pd.DataFrame:
-    motion, rig_spec, voxel, objective = row
-    return wide[(wide["motion"] == motion) & (wide["rig"] == rig_spec) & (wide["voxel_mm"] == voxel)
-                & (wide["objective"] == objective)].sort_values("frame").set_index("frame")
+    pick = pd.Series(True, index=wide.index)
+    for key, value in zip(ROW_KEYS, row):
+        pick &= wide[key] == value
+    return wide[pick].sort_values("frame").set_index("frame")
 
 
 def _chosen(stored: list[int], frames: str | list[int] | None) -> list[int]:
@@ -77,22 +80,26 @@ def _chosen(stored: list[int], frames: str | list[int] | None) -> list[int]:
 
 
 def _render_needed(body, config, need: dict) -> dict:
-    """``(motion, rig) -> frame -> (pose (P,), rig, masks (C, H, W))`` for the frames ``need`` names. A rig whose
-    cameras all belong to a larger one (P1 inside P1+top) takes its silhouettes from it, as the sweep did."""
+    """``(motion, rig, condition) -> frame -> (pose (P,), rig as given, masks (C, H, W), missing (C,))`` for the
+    frames ``need`` names, made as the sweep made them (:func:`torchcap.sweep.run.prepare_task`): each frame's
+    condition draws depend on its number only. In ideal conditions a rig whose cameras all belong to a larger one
+    (P1 inside P1+top) takes its silhouettes from it, as the sweep did."""
+    from torchcap import conditions
     from torchcap.sweep.config import _frame_ids
     from torchcap.sweep.run import _camera_subset, _rigs_for
 
     full, ids = {}, {}
-    for motion, spec in need:
+    for motion, spec, _ in need:
         all_poses = body.motion(motion)
         ids[motion] = _frame_ids(config.frames, all_poses.shape[0])
         full[(motion, spec)] = _rigs_for(config, spec, all_poses[ids[motion]], ids[motion])  # moving rigs: the path
     frames = {key: set(f) for key, f in need.items()}
     parent: dict[tuple, tuple[tuple, list[int]]] = {}
     rendered: list[tuple] = []
-    for key in sorted(need, key=lambda k: -len(full[k][0])):
-        for other in rendered:
-            cams = _camera_subset(full[key], full[other]) if other[0] == key[0] else None
+    for key in sorted(need, key=lambda k: -len(full[k[:2]][0])):
+        for other in rendered if key[2] == "ideal" else []:
+            cams = (_camera_subset(full[key[:2]], full[other[:2]])
+                    if other[0] == key[0] and other[2] == "ideal" else None)
             if cams is not None:
                 parent[key] = (other, cams)
                 frames[other] |= frames[key]
@@ -101,22 +108,25 @@ def _render_needed(body, config, need: dict) -> dict:
             rendered.append(key)
     seen: dict[tuple, dict] = {}
     for key in rendered:
-        motion = key[0]
+        motion, spec, name = key
         order = sorted(frames[key])
-        rigs = [full[key][ids[motion].index(f)] for f in order]
-        poses = body.motion(motion)[order]
-        seen[key] = {f: (p, r, m) for f, p, r, m in zip(order, poses, rigs, body.render(poses, rigs))}
+        rigs = [full[(motion, spec)][ids[motion].index(f)] for f in order]
+        motion_poses = body.motion(motion)
+        condition = config.condition(name)
+        masks = conditions.render(body, motion_poses, order, rigs, condition, spec)
+        out = conditions.apply(masks, rigs, condition, spec, motion, order)
+        seen[key] = {f: (motion_poses[f], r, m, g) for f, r, m, g in zip(order, out.rigs, out.masks, out.missing)}
     for key, (other, cams) in parent.items():
-        w, h = (int(v) for v in full[key][0].sizes.max(0).values)
-        seen[key] = {f: (seen[other][f][0], full[key][ids[key[0]].index(f)], seen[other][f][2][cams, :h, :w])
-                     for f in need[key]}
+        w, h = (int(v) for v in full[key[:2]][0].sizes.max(0).values)
+        seen[key] = {f: (seen[other][f][0], full[key[:2]][ids[key[0]].index(f)], seen[other][f][2][cams, :h, :w],
+                         seen[other][f][3][cams]) for f in need[key]}
     return seen
 
 
 def sweep_sequences(config, wide: pd.DataFrame, requests: list[tuple]) -> list[Sequence]:
     """Sequences of sweep rows: ``requests`` holds ``(row, frames, title)``, ``frames`` a ``--frames`` range
-    ``a:b[:step]`` or a list of frame numbers (None: all), ``title`` None for the row's name. Each (motion, rig)
-    is rendered once for the frames of all its rows, each (motion, rig, voxel) carved once."""
+    ``a:b[:step]`` or a list of frame numbers (None: all), ``title`` None for the row's name. Each (motion, rig,
+    condition) is rendered once for the frames of all its rows, each (motion, rig, voxel, condition) carved once."""
     from torchcap.bodies import make, parameter_names
 
     body = make(config.body)
@@ -124,28 +134,29 @@ def sweep_sequences(config, wide: pd.DataFrame, requests: list[tuple]) -> list[S
     chosen = [_chosen(t.index.astype(int).tolist(), frames) for t, (_, frames, _) in zip(tables, requests)]
     need: dict[tuple, set] = {}
     for (row, _, _), frames in zip(requests, chosen):
-        need.setdefault(row[:2], set()).update(frames)
+        need.setdefault((row[0], row[1], row[4]), set()).update(frames)
     seen = _render_needed(body, config, need)
-    hulls: dict[tuple, dict] = {}  # (motion, rig, voxel) -> frame -> hull
+    hulls: dict[tuple, dict] = {}  # (motion, rig, condition, voxel) -> frame -> hull
     for (row, _, _), frames in zip(requests, chosen):
-        hulls.setdefault(row[:3], {}).update({f: None for f in frames})
-    for (motion, spec, voxel), by_frame in hulls.items():
+        hulls.setdefault((row[0], row[1], row[4], row[2]), {}).update({f: None for f in frames})
+    for (motion, spec, name, voxel), by_frame in hulls.items():
         order = sorted(by_frame)
-        at = seen[(motion, spec)]
+        at = seen[(motion, spec, name)]
         carved = _carve(torch.stack([at[f][2] for f in order]), [at[f][1] for f in order], config.carve_bounds,
-                        float(voxel))
+                        float(voxel), torch.stack([at[f][3] for f in order]))
         by_frame.update(zip(order, carved))
     sequences = []
     for (row, _, title), table, frames in zip(requests, tables, chosen):
-        at = seen[row[:2]]
+        at = seen[(row[0], row[1], row[4])]
         picked = table.loc[frames]
         fitted = torch.tensor(picked[parameter_names(config.body)].to_numpy(), dtype=torch.float64)
         figures = {error_label(body): picked[body.error_column].tolist(),
                    "volume ratio": picked["volume_ratio"].tolist()}
-        name = title or f"{row[0]}, {row[1]}, {float(row[2]):g} mm, {row[3]}"
+        name = title or (f"{row[0]}, {row[1]}, {float(row[2]):g} mm, {row[3]}"
+                         + ("" if row[4] == "ideal" else f", {row[4]}"))
         sequences.append(build_sequence(name, body, frames, torch.stack([at[f][0] for f in frames]), fitted,
-                                        [at[f][1] for f in frames], [hulls[row[:3]][f] for f in frames], _active(),
-                                        figures))
+                                        [at[f][1] for f in frames], [hulls[(row[0], row[1], row[4], row[2])][f]
+                                                                     for f in frames], _active(), figures))
     return sequences
 
 
