@@ -42,11 +42,19 @@ bench: $(STAMP)
 REPORTS := table1 table1-paper-tracking table3 table3-paper-tracking arrangements objectives table4-7 conditions
 # sweeps with enough batches to spread over two worker processes (a local Dask cluster; the same numbers)
 PARALLEL := table4-7 conditions
+# studio plans (torchcap plan), on two worker processes; plan3-check also measures how well the screen ranks rigs
+PLANS := plan3 plan4 plan3-check
+CHECKED := plan3-check
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
 		flags=""; case " $(PARALLEL) " in *" $$name "*) flags="--workers 2";; esac; \
 		rm -rf reports/$$name && \
 		$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet $$flags || exit 1; \
+	done
+	@for name in $(PLANS); do \
+		flags=""; case " $(CHECKED) " in *" $$name "*) flags="--check-screen 30";; esac; \
+		rm -rf reports/$$name && \
+		$(BIN)/torchcap plan sweeps/$$name.toml --out reports/$$name --workers 2 --quiet $$flags || exit 1; \
 	done
 
 clean:

@@ -54,7 +54,7 @@ def test_render_layout_every_preset_and_motion(tmp_path, capsys, motion, preset)
         assert img.dtype == np.uint8 and set(np.unique(img)) <= {0, 255}
     frames, poses = read_poses(tmp_path / "poses.csv")
     assert frames == [0, 1] and poses.shape == (2, 32)
-    assert (tmp_path / "calibration").is_dir() == (preset == "ORT")
+    assert (tmp_path / "calibration").is_dir() == (preset in ("ORT", "ORT90"))
 
 
 def test_carve_json_on_render_layout(walk_dir, capsys, tmp_path):

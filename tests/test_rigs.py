@@ -8,7 +8,7 @@ from torchcap.cameras.presets import PRESETS, STUDIO_BOUNDS, preset, preset_rigs
 from torchcap.errors import TorchcapError
 
 
-@pytest.mark.parametrize("name", [p for p in PRESETS if p != "ORT"])
+@pytest.mark.parametrize("name", [p for p in PRESETS if p not in ("ORT", "ORT90")])
 def test_fixed_presets_see_whole_area(name):
     rig = preset(name)
     assert sees_box(rig, STUDIO_BOUNDS).all()
@@ -16,18 +16,46 @@ def test_fixed_presets_see_whole_area(name):
 
 
 @pytest.mark.parametrize("m", list(MOTIONS))
-def test_ort_follows_subject_and_sees_whole_area(m):
+def test_ort90_follows_subject_and_sees_whole_area(m):
     poses = motion(m)
-    rigs = preset_rigs("ORT+top", poses)
+    rigs = preset_rigs("ORT90+top", poses)
     assert len(rigs) == len(poses)
     for rig, pose in zip(rigs, poses):
         assert sees_box(rig).all()
-        # the four ORT axes pass through the subject's root (at camera height)
+        # the four ORT90 axes pass through the subject's root (at camera height)
         target = pose[:3].clone()
         target[2] = 1.0
         for c in range(4):
             to_target = target - rig.centres[c]
             assert torch.allclose(rig.R[c, 2], to_target / to_target.norm(), atol=1e-12)
+
+
+@pytest.mark.parametrize("m", list(MOTIONS))
+def test_ort_is_p1_moved_with_the_subject(m):
+    """The paper's ORT: P1's cameras and lenses shifted in the floor plane by the root's offset from the gait
+    centre, so every axis passes through the root (at P1's aim height) and the subject stays in view."""
+    from torchcap.bodies import make
+
+    poses = motion(m)
+    p1 = preset("P1")
+    rigs = preset_rigs("ORT+top", poses)
+    assert len(rigs) == len(poses) and [len(r) for r in rigs] == [5] * len(poses)
+    for rig, pose in zip(rigs, poses):
+        shift = torch.tensor([pose[0], pose[1], 0.0], dtype=torch.float64)
+        assert torch.allclose(rig.centres[:4], p1.centres + shift, atol=1e-12)
+        assert torch.equal(rig.K[:4], p1.K) and torch.equal(rig.R[:4], p1.R)
+        target = torch.tensor([pose[0], pose[1], 1.0], dtype=torch.float64)
+        for c in range(4):
+            to_target = target - rig.centres[c]
+            assert torch.allclose(rig.R[c, 2], to_target / to_target.norm(), atol=1e-12)
+    sils = make("simple").render(poses[::7], [r[:4] for r in rigs[::7]])
+    border = sils[..., 0, :] | sils[..., -1, :] | sils[..., :, 0] | sils[..., :, -1]
+    assert sils.flatten(2).any(-1).all() and not border.any()  # every camera sees all of the subject
+
+
+def test_two_moving_rigs_refused():
+    with pytest.raises(TorchcapError, match="two moving"):
+        preset_rigs("ORT+ORT90", motion("walk"))
 
 
 def test_counts_heights_and_combinations():

@@ -68,19 +68,23 @@ def _command(command, out, walk_dir, tmp_path):
     layout = ["--calib", walk_dir / "calibration.toml", "--masks", walk_dir / "masks", "--voxel", 50]
     config = tmp_path / "sweep.toml"
     config.write_text(SWEEP)
+    plan = tmp_path / "plan.toml"
+    plan.write_text('cameras = 3\nroom = [-6, -6, 0, 6, 6, 4]\ngenerations = 1\npopulation = 2\n')
     return {"render": ["render", "--motion", "walk", "--rig", "P1", "--frames", "0:1", "--out", out],
             "mesh": ["mesh", "--motion", "walk", "--out", out],
             "carve": ["carve", *layout, "--frames", "0:1", "--out", out],
             "capture": ["capture", *layout, "--frames", "0:1", "--heading", 0, "--out", out],
             "bench": ["bench", "render", "--repeats", 1, "--out", out],
             "sweep": ["sweep", config, "--out", out],
+            "plan": ["plan", plan, "--out", out],
             "demo": ["demo", "--frames", "0:1", "--out", out],
             "view": ["view", walk_dir, "--frames", "0:1", "--out", out]}[command]
 
 
 FILE_SUFFIX = {"mesh": ".glb", "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
 CASES = ([(c, case) for c in FILE_SUFFIX for case in ("unwritable", "missing folder", "suffix")]
-         + [(c, case) for c in ("render", "sweep", "demo") for case in ("unwritable", "under a file", "a file")])
+         + [(c, case) for c in ("render", "sweep", "demo", "plan")
+            for case in ("unwritable", "under a file", "a file")])
 
 
 @pytest.mark.parametrize("command,case", CASES)

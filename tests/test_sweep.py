@@ -562,11 +562,24 @@ def test_workers_option_runs_a_local_cluster(tmp_path, capsys):
 
 
 def test_every_committed_config_loads_and_has_its_report_target():
-    """The configs of sweeps/ are valid, and `make reports` regenerates each (the Makefile's REPORTS list)."""
+    """The configs of sweeps/ are valid sweeps or plans (a plan has a camera budget), and `make reports` regenerates
+    each (the Makefile's REPORTS and PLANS lists)."""
+    import tomllib
+
+    from torchcap.planner import load_plan
+
     root = Path(__file__).parents[1]
     makefile = (root / "Makefile").read_text()
-    listed = next(line for line in makefile.splitlines() if line.startswith("REPORTS :=")).split(":=")[1].split()
-    names = sorted(p.stem for p in (root / "sweeps").glob("*.toml"))
-    assert names and sorted(listed) == names
-    for name in names:
+
+    def listed(name):
+        return next(line for line in makefile.splitlines() if line.startswith(f"{name} :=")).split(":=")[1].split()
+
+    paths = sorted((root / "sweeps").glob("*.toml"))
+    plans = sorted(p.stem for p in paths if "cameras" in tomllib.loads(p.read_text()))
+    sweeps = sorted(p.stem for p in paths if p.stem not in plans)
+    assert sweeps and sorted(listed("REPORTS")) == sweeps
+    assert plans and sorted(listed("PLANS")) == plans
+    for name in sweeps:
         load_config(root / "sweeps" / f"{name}.toml")
+    for name in plans:
+        load_plan(root / "sweeps" / f"{name}.toml")

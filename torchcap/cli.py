@@ -543,6 +543,11 @@ def _add_sweep(p) -> None:
 def cmd_report(args: argparse.Namespace) -> int:
     from torchcap.report import write_report
 
+    if (Path(args.dir) / "plan.toml").is_file():  # a plan folder
+        from torchcap.report.plan import write_plan_report
+
+        print(f"wrote {write_plan_report(args.dir)}")
+        return 0
     path = write_report(args.dir, views=not args.no_views)
     print(f"wrote {path}" + ("" if args.no_views else f" and {path.with_name('views.html')}"))
     return 0
@@ -709,8 +714,49 @@ def _add_mesh(p) -> None:
     p.set_defaults(func=cmd_mesh)
 
 
+def cmd_plan(args: argparse.Namespace) -> int:
+    """Search camera placements for a camera budget (:mod:`torchcap.planner`)."""
+    from torchcap.outputs import output_folder
+    from torchcap.planner import load_plan, run_plan
+    from torchcap.report.plan import write_plan_report
+
+    output_folder(args.out)
+    config = load_plan(args.config)
+    print(f"plan {args.config}: {config.cameras} camera(s), {config.generations} generation(s) of "
+          f"{config.population}, on {', '.join(config.motions)}; results in {args.out}", flush=True)
+    start = time.perf_counter()
+    try:
+        outcome = run_plan(config, args.out, workers=args.workers, scheduler=args.scheduler,
+                           progress=not args.quiet, check=args.check_screen, validate=not args.no_validate)
+    except KeyboardInterrupt:
+        print(f"torchcap: interrupted; finished generations and evaluations are kept in {args.out}; rerun the "
+              "same command to resume", file=sys.stderr)
+        return 130
+    best = outcome["finalists"].iloc[0]
+    print(f"plan done in {time.perf_counter() - start:.1f} s: best rig {outcome['best']} "
+          f"({best['full_error_mm']:.2f} mm over {', '.join(config.motions)}), written to "
+          f"{Path(args.out) / 'best.toml'}")
+    print(f"wrote {write_plan_report(args.out)}")
+    return 0
+
+
+def _add_plan(p) -> None:
+    p.add_argument("config", help="plan config TOML (see docs/planner.md)")
+    p.add_argument("--out", required=True, help="output folder, created if missing (rerun the same command to "
+                                                "resume; one plan at a time writes into it)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (needs torchcap[dask])")
+    where.add_argument("--workers", type=_positive_size, help="start a local Dask cluster with N worker processes")
+    p.add_argument("--check-screen", type=_positive_size, default=0, metavar="N",
+                   help="also screen and fully evaluate N random rigs: how well the screen ranks (in the report)")
+    p.add_argument("--no-validate", action="store_true", help="skip the comparison with the presets on the "
+                                                              "config's validate motions")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_plan)
+
+
 def _add_report(p) -> None:
-    p.add_argument("dir", help="a sweep's --out folder")
+    p.add_argument("dir", help="a sweep's or a plan's --out folder")
     p.add_argument("--no-views", action="store_true",
                    help="do not write views.html (the 3D page of every row's best and worst frames)")
     p.set_defaults(func=cmd_report)
@@ -740,8 +786,11 @@ COMMANDS = {
     "sweep": ("run the cross product of a sweep config (TOML); resumable; writes a report", _add_sweep,
               ["torchcap sweep sweeps/table1.toml --out runs/table1",
                "torchcap sweep sweeps/table4-7.toml --out runs/table4-7 --workers 2"]),
-    "report": ("write DIR/report.md, its figures and views.html (3D) from a sweep folder", _add_report,
-               ["torchcap report runs/table1"]),
+    "plan": ("search camera placements for a camera budget: best.toml, plan.csv, a report; resumable", _add_plan,
+             ["torchcap plan sweeps/plan3.toml --out runs/plan3",
+              "torchcap plan sweeps/plan4.toml --out runs/plan4 --workers 2"]),
+    "report": ("write DIR/report.md, its figures and views.html (3D) from a sweep or plan folder", _add_report,
+               ["torchcap report runs/table1", "torchcap report runs/plan3"]),
     "view": ("a 3D page of a result: hull, true (blue) and fitted (red) dummies, cameras, per-frame errors",
              _add_view, ["torchcap view runs/table1 --row walk,P1+top,20 --out walk.html",
                          "torchcap view walk --fitted poses.csv --frames 0:42 --out capture.html"]),

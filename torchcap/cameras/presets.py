@@ -7,17 +7,22 @@ Presets (names combine with ``+``, e.g. ``P1+top`` is five cameras):
   each other), optical axes converging at the centre of the gait cycle (0, 0, 1).
 * ``P3``: like P1 but two of the optical axes only 9.5 degrees apart, the kind of
   arrangement the paper found worse.
-* ``ORT``: four cameras 90 degrees apart, 6 m from the subject and 1 m high,
-  whose optical axes pass through the subject's root at every frame (cameras
-  that follow the subject); a *moving* rig, one :class:`Rig` per frame.
+* ``ORT``: the paper's ORT (its section 4.2): P1's cameras, lenses and
+  geometry translated with the subject at every frame, so the optical axes
+  always converge on the model ("equivalent to moving the cameras, the center
+  of the model being always in the same position"); a *moving* rig, one
+  :class:`Rig` per frame.
+* ``ORT90``: our earlier reading of ORT: four cameras 90 degrees apart, 6 m from
+  the subject and 1 m high, following the subject, with one wide lens for the
+  whole area (two opposite pairs see nearly the same outlines).
 * ``TRI``: three cameras 120 degrees apart.
 * ``top``: one camera 4 m above the floor over the centre, optical axis vertical.
 
 Every camera's focal length is chosen so that the whole active area up to
 2.2 m high (:data:`STUDIO_BOUNDS`) projects inside its image with a 4-pixel
-margin. ORT's one focal length is the largest that keeps the area in view at
-every frame of the motion it follows (a subject near a corner would force a
-fisheye-wide lens on the camera behind it).
+margin. ORT keeps P1's focal lengths (the subject stays where P1 sees it
+best); ORT90's one focal length is the largest that keeps the area in view at
+every frame of the motion it follows.
 """
 
 from __future__ import annotations
@@ -109,21 +114,37 @@ def _ort_focal(subjects: torch.Tensor, size) -> float:
     return float(fit_focal(centres, R, box_corners(), size).min())
 
 
-def ort_rigs(subjects: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
-    """The following ORT rig at each frame, for subject (root) positions ``(T, 3)``."""
+def ort90_rigs(subjects: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
+    """The following ORT90 rig at each frame, for subject (root) positions ``(T, 3)``."""
     subjects = subjects.to(DTYPE)
     focal = _ort_focal(subjects, size)
     centres, targets, ups = _ort_geometry(subjects)
-    names = [f"ORT_{i}" for i in range(4)]
+    names = [f"ORT90_{i}" for i in range(4)]
     return [make_rig(names, c, tg, u, [focal] * 4, size) for c, tg, u in zip(centres, targets, ups, strict=True)]
 
 
-PRESETS = ("P1", "P2", "P3", "ORT", "TRI", "top")
+def ort_rigs(subjects: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
+    """The paper's ORT at each frame: P1 translated in the floor plane by the subject's root ``(T, 3)`` less the
+    gait centre, so its axes meet at the model; P1's focal lengths."""
+    p1 = _planar("P1", size)
+    shift = subjects.to(DTYPE).clone()
+    shift[:, 2] = 0.0  # the cameras stay at their height
+    shift[:, :2] -= torch.tensor(GAIT_CENTRE[:2], dtype=DTYPE)
+    names = [f"ORT_{i}" for i in range(len(p1))]
+    rigs = []
+    for d in shift:
+        t = p1.t - (p1.R @ d)  # centre c + d: t = -R (c + d)
+        rigs.append(Rig(names, p1.K.clone(), p1.R.clone(), t, p1.dist.clone(), p1.sizes.clone()))
+    return rigs
+
+
+PRESETS = ("P1", "P2", "P3", "ORT", "ORT90", "TRI", "top")
+MOVING = ("ORT", "ORT90")
 
 
 def is_moving(spec: str) -> bool:
-    """Whether the rig named ``spec`` moves with the subject (contains ``ORT``)."""
-    return "ORT" in preset_parts(spec)
+    """Whether the rig named ``spec`` moves with the subject (contains ``ORT`` or ``ORT90``)."""
+    return any(p in MOVING for p in preset_parts(spec))
 
 
 def preset_parts(spec: str) -> list[str]:
@@ -135,6 +156,8 @@ def preset_parts(spec: str) -> list[str]:
                                 "(combine with '+')")
     if len(set(parts)) != len(parts):
         raise TorchcapError(f"rig {spec!r} names a preset twice")
+    if sum(p in MOVING for p in parts) > 1:
+        raise TorchcapError(f"rig {spec!r} combines two moving rigs ({', '.join(MOVING)}); use one")
     return parts
 
 
@@ -147,8 +170,8 @@ def preset_rigs(spec: str, poses: torch.Tensor, size=IMAGE_SIZE) -> list[Rig]:
     fixed: list[Rig] = []
     moving = None
     for part in preset_parts(spec):
-        if part == "ORT":
-            moving = ort_rigs(poses[:, 0:3], size)
+        if part in MOVING:
+            moving = (ort_rigs if part == "ORT" else ort90_rigs)(poses[:, 0:3], size)
         elif part == "top":
             fixed.append(_top(size))
         else:

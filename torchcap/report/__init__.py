@@ -167,6 +167,7 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     if len(arrangements) > 2:
         lines += ["What the paper reports about camera arrangements (Fig. 11 plots D without units, so there are "
                   "no numbers to set beside ours):", ""] + [f"- {a}" for a in ARRANGEMENTS] + [""]
+        lines += _converging_axes(wide, error_column(body_name))
     notes = config.get("notes", "").strip()
     if notes:
         lines += ["## Discussion", "", notes, ""]
@@ -216,6 +217,26 @@ def _write_views(out: Path, config: dict, wide: pd.DataFrame, body, title: str) 
         name = f"{row[0]}, {_label(row[1], float(row[2]), row[4])}, {row[3]}: best and worst frames"
         requests.append((row, list(dict.fromkeys([best, worst])), name))
     write_page(sweep_sequences(parsed, wide, requests), f"{title}: best and worst frames", out / "views.html")
+
+
+def _converging_axes(wide: pd.DataFrame, err: str) -> list[str]:
+    """ORT (P1 moved with the subject) against P1 (the same cameras, fixed), for the paper's converging-axes finding."""
+    lines = []
+    for fixed, moving in (("P1", "ORT"), ("P1+top", "ORT+top")):
+        for (motion, voxel, condition, objective), g in wide.groupby(["motion", "voxel_mm", "condition", "objective"],
+                                                                     sort=False):
+            means = g.groupby("rig")[err].mean()
+            ratios = g.groupby("rig")["volume_ratio"].mean()
+            if fixed in means and moving in means:
+                diff = means[moving] - means[fixed]
+                lines.append(f"- {motion}, {_label(moving, voxel, condition)}, `{objective}`: {means[moving]:.2f} mm "
+                             f"against {fixed}'s {means[fixed]:.2f} (converging axes {abs(diff):.2f} mm "
+                             f"{'better' if diff < 0 else 'worse'}; volume ratio {ratios[moving]:.3f} against "
+                             f"{ratios[fixed]:.3f}).")
+    if not lines:
+        return []
+    return ["The paper's ORT (P1's cameras moved with the subject, so the axes always meet on it) against P1:", ""] + (
+        lines + [""])
 
 
 def _summary_section(motion, objective, group, body_name):

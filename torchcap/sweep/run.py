@@ -338,7 +338,7 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
 
 
 def run(config: SweepConfig | str | Path, out: str | Path | None = None, scheduler: str | None = None,
-        workers: int | None = None, progress: bool = False) -> pd.DataFrame:
+        workers: int | None = None, progress: bool = False, client=None, threads: int | None = None) -> pd.DataFrame:
     """Run a sweep; returns the wide results table (results, part errors and fitted parameters per row).
 
     Args:
@@ -348,6 +348,8 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
         scheduler: address of a Dask scheduler (``tcp://host:8786``): tasks run on its workers.
         workers: start a local Dask cluster with this many worker processes.
         progress: show a progress bar (on stderr, when it is a terminal).
+        client: a Dask ``Client`` already connected (the planner keeps one for its whole run), used instead of
+            ``scheduler`` or ``workers`` and left open; ``threads``: torch threads per worker with it.
     """
     if not isinstance(config, SweepConfig):
         config = load_config(config)
@@ -355,13 +357,14 @@ def run(config: SweepConfig | str | Path, out: str | Path | None = None, schedul
     if store is not None:
         store.open()
     try:
-        return _run(config, store, scheduler, workers, progress)
+        return _run(config, store, scheduler, workers, progress, client, threads)
     finally:
         if store is not None:
             store.close()
 
 
-def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress: bool) -> pd.DataFrame:
+def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress: bool, client=None,
+         threads=None) -> pd.DataFrame:
     done = store.done() if store is not None else set()
     tasks = plan(config, done)
     total = sum(frame_count(config, t.motion) * len(t.objectives) for t in tasks)
@@ -376,10 +379,10 @@ def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress:
         finished.append(table)
 
     try:
-        if scheduler is None and workers is None:
+        if scheduler is None and workers is None and client is None:
             _run_serial(config, tasks, store, bar, keep)
         else:
-            _run_dask(config, tasks, store, scheduler, workers, bar, keep)
+            _run_dask(config, tasks, store, scheduler, workers, bar, keep, client, threads)
     finally:
         bar.close()
     if store is not None:
@@ -476,10 +479,11 @@ def next_unit(to_prepare: list[Task], units: list[Unit], ready: set) -> Task | U
     return pick
 
 
-def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
-    """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
+def connect(scheduler: str | None = None, workers: int | None = None):
+    """A Dask ``Client`` of the scheduler at ``scheduler``, or of a new :func:`local_cluster` of ``workers``
+    processes; returns ``(client, cluster or None, torch threads per worker)``."""
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
     except ImportError:
         raise TorchcapError("--scheduler and --workers need Dask: pip install 'torchcap[dask]'") from None
     cluster = None
@@ -487,12 +491,25 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
         if scheduler is not None:
             client = Client(scheduler, timeout="20s")
         else:
+            assert workers is not None
             cluster = local_cluster(workers)
             client = Client(cluster)
     except (OSError, TimeoutError) as err:
         raise TorchcapError(f"cannot reach the Dask scheduler {scheduler}: {err}") from None
     # a local cluster shares this machine's cores among its workers; remote workers get this process's count
     threads = torch.get_num_threads() if workers is None else max(1, torch.get_num_threads() // workers)
+    return client, cluster, threads
+
+
+def _run_dask(config, tasks, store, scheduler, workers, bar, keep, client=None, threads=None) -> None:
+    """Run the tasks on a Dask cluster; results are written by this process as tasks finish."""
+    own = client is None
+    cluster = None
+    if own:
+        client, cluster, threads = connect(scheduler, workers)
+    from dask.distributed import as_completed
+
+    threads = threads or torch.get_num_threads()
     try:
         checkpoints = str(store.checkpoints.resolve()) if store is not None else None
         # Each task is rendered and carved once (a "prepare"); its objectives are then fitted as units of their
@@ -540,7 +557,8 @@ def _run_dask(config, tasks, store, scheduler, workers, bar, keep) -> None:
                     store.forget(pick)
             idle = [a for a in idle + [address] if not start(a)]
     finally:
-        client.close()
+        if own:
+            client.close()
         if cluster is not None:
             cluster.close()
 

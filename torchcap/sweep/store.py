@@ -47,11 +47,14 @@ def result_columns(body: str) -> list[str]:
 class Store:
     """A sweep's output folder: per-task group files, the derived CSVs and checkpoints."""
 
+    kind = "sweep"  # what holds the folder, in the lock's messages
+    lock_file = "sweep.lock"
+
     def __init__(self, out: str | Path, config: SweepConfig):
         self.out = Path(out)
         self.groups = self.out / "groups"
         self.checkpoints = self.out / "checkpoints"
-        self.lock = self.out / LOCK_FILE
+        self.lock = self.out / self.lock_file
         self.config = config
         self._holds_lock = False
 
@@ -83,7 +86,7 @@ class Store:
     def _take_lock(self) -> None:
         host = socket.gethostname()
         mine = {"pid": os.getpid(), "host": host, "started": datetime.now().astimezone().isoformat(timespec="seconds")}
-        tmp = self.out / f"{LOCK_FILE}.{os.getpid()}.tmp"
+        tmp = self.out / f"{self.lock_file}.{os.getpid()}.tmp"
         tmp.write_text(json.dumps(mine) + "\n")
         try:
             for _ in range(3):
@@ -98,21 +101,22 @@ class Store:
                     warnings.warn(f"{self.lock} is unreadable; taking it over", stacklevel=3)
                 elif holder.get("host") != host:
                     raise TorchcapError(
-                        f"{self.out} is in use by a sweep on host {holder.get('host')} (process {holder.get('pid')}, "
-                        f"started {holder.get('started')}); wait for it to finish or use another --out (if that "
-                        f"sweep is gone, delete {self.lock})")
+                        f"{self.out} is in use by a {self.kind} on host {holder.get('host')} "
+                        f"(process {holder.get('pid')}, started {holder.get('started')}); wait for it to finish or "
+                        f"use another --out (if that {self.kind} is gone, delete {self.lock})")
                 elif holder.get("pid") == os.getpid():
                     return  # this process opened the folder already; whoever took the lock releases it
                 elif _alive(holder.get("pid")):
                     raise TorchcapError(
-                        f"{self.out} is in use by a running sweep (process {holder.get('pid')} on {host}, started "
-                        f"{holder.get('started')}); wait for it to finish or use another --out (if that process is no "
-                        f"sweep, delete {self.lock})")
+                        f"{self.out} is in use by a running {self.kind} (process {holder.get('pid')} on {host}, "
+                        f"started {holder.get('started')}); wait for it to finish or use another --out (if that "
+                        f"process is no {self.kind}, delete {self.lock})")
                 else:
                     warnings.warn(f"{self.lock} was left by process {holder.get('pid')}, started "
                                   f"{holder.get('started')}, which is no longer running; taking it over", stacklevel=3)
                 self.lock.unlink(missing_ok=True)
-            raise TorchcapError(f"could not take the lock {self.lock}: other sweeps keep starting into {self.out}")
+            raise TorchcapError(f"could not take the lock {self.lock}: other {self.kind}s keep starting into "
+                                f"{self.out}")
         finally:
             tmp.unlink(missing_ok=True)
 
