@@ -218,6 +218,7 @@ def test_a_small_plan_end_to_end_resumes_to_the_same_best_rig(tmp_path):
     run_plan(parse_plan({**TINY, "generations": 1}), twice, validate=False)
     shutil.rmtree(twice / "finalists")
     (twice / "best.toml").unlink()
+    np.random.seed(12345)  # a rerun is a new process: numpy's global generator is not where the first run left it
     run_plan(parse_plan(TINY), twice)
     pd.testing.assert_frame_equal(pd.read_csv(twice / "plan.csv"), rows)
     assert (twice / "best.toml").read_text() == (once / "best.toml").read_text()

@@ -31,7 +31,7 @@ def run_plan(config: PlanConfig, out: str | Path, workers: int | None = None, sc
     """Run a plan into ``out`` (resumable); returns what the report states: the best rig's name, its scores,
     the times taken. ``check`` > 0 also screens and fully evaluates that many random rigs
     (:func:`check_screen`)."""
-    from torchcap.planner.search import PlanFolder, Workers
+    from torchcap.planner.search import PlanFolder, Workers, search
 
     out = Path(out)
     folder = PlanFolder(out, config)
@@ -41,7 +41,7 @@ def run_plan(config: PlanConfig, out: str | Path, workers: int | None = None, sc
     try:
         pool = Workers(workers, scheduler)
         t0 = time.perf_counter()
-        rows = _search(config, folder, pool, progress)
+        rows = search(config, folder, pool, progress)
         times["search_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         finals = confirm_finalists(config, out, rows, pool, progress)
@@ -60,12 +60,6 @@ def run_plan(config: PlanConfig, out: str | Path, workers: int | None = None, sc
         folder.close()
     _record_times(out, times)
     return {"best": finals.index[0], "finalists": finals, "times": times}
-
-
-def _search(config, folder, pool, progress) -> pd.DataFrame:
-    from torchcap.planner.search import search
-
-    return search(config, folder, pool, progress)
 
 
 def confirm_finalists(config: PlanConfig, out: Path, rows: pd.DataFrame, pool, progress: bool) -> pd.DataFrame:

@@ -12,6 +12,7 @@ from torchcap.bodies import names as body_names
 from torchcap.conditions.spec import IDEAL, Condition, parse_conditions
 from torchcap.errors import TorchcapError
 from torchcap.fitting import objective_names
+from torchcap.sweep.config import _fail
 
 MOUNTS = ("walls", "ceiling")
 AIMS = ("free", "centre")
@@ -103,10 +104,6 @@ def load_plan(path: str | Path) -> PlanConfig:
     except UnicodeDecodeError:
         raise TorchcapError(f"plan config {path} is not a text file") from None
     return parse_plan(raw, base=path.resolve().parent, where=str(path))
-
-
-def _fail(where: str, key: str, message: str):
-    raise TorchcapError(f"{where}: '{key}' {message}")
 
 
 def _number(v) -> bool:

@@ -48,6 +48,7 @@ def _views(config: PlanConfig, body, rigs: list[Rig], motion: str):
     true postures ``(K*F, P)`` and the starts (the true postures of the frames before) of ``K`` candidates at the
     motion's screen frames (candidate-major)."""
     from torchcap import conditions
+    from torchcap.sweep.run import _renders_differently
 
     condition = config.condition_set
     poses = body.motion(motion)
@@ -55,7 +56,7 @@ def _views(config: PlanConfig, body, rigs: list[Rig], motion: str):
     masks, given, missing = [], [], []
     for rig in rigs:
         per_frame = [rig] * len(ids)
-        if condition.sync_frames or condition.shadow_m or condition.clothing_mm:
+        if _renders_differently(condition):
             seen = conditions.render(body, poses, ids, per_frame, condition, "plan")
         else:
             seen = body.render(poses[ids], rig)

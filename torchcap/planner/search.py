@@ -33,7 +33,7 @@ from torchcap.errors import TorchcapError
 from torchcap.planner.config import PlanConfig
 from torchcap.planner.evaluate import CHUNK, screen
 from torchcap.planner.space import Space
-from torchcap.sweep.store import Store
+from torchcap.sweep.store import Store, _atomic_write
 
 #: The first step size of the search, in the unit cube's coordinates.
 SIGMA0 = 0.25
@@ -99,12 +99,6 @@ class PlanFolder(Store):
         with open(tmp, "wb") as f:
             pickle.dump((es, done), f)
         os.replace(tmp, self.state)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 # --- where evaluations run ---------------------------------------------------------------------------
@@ -200,7 +194,7 @@ def search(config: PlanConfig, folder: PlanFolder | None, pool: Workers, progres
     bar.update(min(done, config.generations))
     try:
         for generation in range(done, config.generations):
-            np.random.seed([config.seed, generation])  # cma draws from numpy's global generator
+            np.random.seed([config.seed, generation])  # cma draws from numpy's global generator, some draws ahead
             x = np.clip(np.asarray(es.ask()), 0.0, 1.0)
             rigs, ok = space.rigs(torch.as_tensor(x))
             table = candidate_rows(space, x, generation, rigs, ok)

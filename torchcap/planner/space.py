@@ -25,9 +25,8 @@ from dataclasses import dataclass
 
 import torch
 
-from torchcap.cameras import DTYPE, Rig, look_at_rotation
+from torchcap.cameras import DTYPE, Rig, look_at_rotation, make_rig
 from torchcap.cameras.presets import box_corners, fit_focal
-from torchcap.cameras.rig import intrinsics
 from torchcap.planner.config import PlanConfig
 
 MIN_DEPTH_M = 0.1
@@ -187,9 +186,6 @@ def camera_rig(centres: torch.Tensor, aims: torch.Tensor, focals: torch.Tensor |
     else:
         ok = in_front & (fitted >= config.lens_range[0])
         focal = torch.minimum(focals.to(DTYPE), fitted)  # zoom out to keep the area in view
-    focal = focal.clamp_min(1.0)
-    t = -(R @ centres[..., None])[..., 0]
-    K = torch.stack([intrinsics(float(f), config.image_size) for f in focal])
-    sizes = torch.tensor([list(config.image_size)] * c, dtype=torch.long)
     names = [f"cam{i}" for i in range(c)]
-    return Rig(names, K, R, t, torch.zeros(c, 5, dtype=DTYPE), sizes), ok
+    return make_rig(names, centres, aims, up_vectors(centres, aims), focal.clamp_min(1.0).tolist(),
+                    config.image_size), ok
