@@ -45,6 +45,8 @@ PARALLEL := table4-7 conditions
 # studio plans (torchcap plan), on two worker processes; plan3-check also measures how well the screen ranks rigs
 PLANS := plan3 plan4 plan3-check
 CHECKED := plan3-check
+# sweeps of clips that are not in the repository (docs/motions.md says where to get them): run when downloaded
+CLIPS := clip-walk:clips/cmu/07_01.amc
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
 		flags=""; case " $(PARALLEL) " in *" $$name "*) flags="--workers 2";; esac; \
@@ -55,6 +57,12 @@ reports: $(STAMP)
 		flags=""; case " $(CHECKED) " in *" $$name "*) flags="--check-screen 30";; esac; \
 		rm -rf reports/$$name && \
 		$(BIN)/torchcap plan sweeps/$$name.toml --out reports/$$name --workers 2 --quiet $$flags || exit 1; \
+	done
+	@for entry in $(CLIPS); do \
+		name=$${entry%%:*}; clip=$${entry#*:}; \
+		if [ -f $$clip ]; then rm -rf reports/$$name && \
+			$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet --workers 2 || exit 1; \
+		else echo "reports/$$name kept: $$clip is not downloaded (docs/motions.md)"; fi; \
 	done
 
 clean:

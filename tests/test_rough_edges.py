@@ -72,6 +72,7 @@ def _command(command, out, walk_dir, tmp_path):
     plan.write_text('cameras = 3\nroom = [-6, -6, 0, 6, 6, 4]\ngenerations = 1\npopulation = 2\n')
     return {"render": ["render", "--motion", "walk", "--rig", "P1", "--frames", "0:1", "--out", out],
             "mesh": ["mesh", "--motion", "walk", "--out", out],
+            "export": ["export", "--motion", "walk", "--out", out],
             "carve": ["carve", *layout, "--frames", "0:1", "--out", out],
             "capture": ["capture", *layout, "--frames", "0:1", "--heading", 0, "--out", out],
             "bench": ["bench", "render", "--repeats", 1, "--out", out],
@@ -81,7 +82,7 @@ def _command(command, out, walk_dir, tmp_path):
             "view": ["view", walk_dir, "--frames", "0:1", "--out", out]}[command]
 
 
-FILE_SUFFIX = {"mesh": ".glb", "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
+FILE_SUFFIX = {"mesh": ".glb", "export": ".bvh", "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
 CASES = ([(c, case) for c in FILE_SUFFIX for case in ("unwritable", "missing folder", "suffix")]
          + [(c, case) for c in ("render", "sweep", "demo", "plan")
             for case in ("unwritable", "under a file", "a file")])
@@ -121,7 +122,8 @@ def test_every_command_that_writes_is_checked():
     from torchcap.cli import COMMANDS
 
     covered = {c for c, _ in CASES}
-    assert covered == set(COMMANDS) - {"report"}  # report writes into the sweep folder it reads
+    # report writes into the sweep folder it reads; motion-info writes nothing
+    assert covered == set(COMMANDS) - {"report", "motion-info"}
 
 
 def test_output_checks_without_a_terminal_user(tmp_path):

@@ -563,7 +563,8 @@ def test_workers_option_runs_a_local_cluster(tmp_path, capsys):
 
 def test_every_committed_config_loads_and_has_its_report_target():
     """The configs of sweeps/ are valid sweeps or plans (a plan has a camera budget), and `make reports` regenerates
-    each (the Makefile's REPORTS and PLANS lists)."""
+    each (the Makefile's REPORTS and PLANS lists, and CLIPS for sweeps of clips not in the repository: refused,
+    naming the clip, until it is downloaded)."""
     import tomllib
 
     from torchcap.planner import load_plan
@@ -576,8 +577,16 @@ def test_every_committed_config_loads_and_has_its_report_target():
 
     paths = sorted((root / "sweeps").glob("*.toml"))
     plans = sorted(p.stem for p in paths if "cameras" in tomllib.loads(p.read_text()))
-    sweeps = sorted(p.stem for p in paths if p.stem not in plans)
+    clips = dict(entry.split(":") for entry in listed("CLIPS"))
+    sweeps = sorted(p.stem for p in paths if p.stem not in plans and p.stem not in clips)
     assert sweeps and sorted(listed("REPORTS")) == sweeps
+    for name, clip in clips.items():
+        assert (root / "sweeps" / f"{name}.toml").is_file() and (root / "reports" / name / "report.md").is_file()
+        if (root / clip).is_file():
+            load_config(root / "sweeps" / f"{name}.toml")
+        else:
+            with pytest.raises(TorchcapError, match=f"no such file {root / clip}"):
+                load_config(root / "sweeps" / f"{name}.toml")
     assert plans and sorted(listed("PLANS")) == plans
     for name in sweeps:
         load_config(root / "sweeps" / f"{name}.toml")

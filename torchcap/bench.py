@@ -351,6 +351,34 @@ def bench_commands(repeats: int = 3, frames: int = 42, objectives=("paper", "imp
     return "\n".join(lines)
 
 
+def bench_motions(repeats: int = 5, frames: int = 2000) -> str:
+    """Importing a clip: read and retarget a ``frames``-frame BVH (Mixamo names, 120 fps, 21 joints) to each body at
+    its own rate, the read alone, and our own BVH of the same length read back exactly."""
+    import tempfile
+
+    from torchcap import bodies, motions
+    from torchcap.motions.bvh import read_bvh, write_bvh
+    from torchcap.testing import synthetic_bvh
+
+    with tempfile.TemporaryDirectory() as tmp:
+        clip = Path(tmp) / "clip.bvh"
+        clip.write_text(synthetic_bvh(frames))
+        own = Path(tmp) / "own.bvh"
+        simple = bodies.make("simple")
+        write_bvh(simple, simple.motion("walk").repeat(frames // 42 + 1, 1)[:frames], 120.0, own)
+        rows = [("read only", _median_ms(lambda: read_bvh(clip), repeats))]
+        for name in bodies.names():
+            body = bodies.make(name)
+
+            def load(path, body=body):
+                motions.retargeted(body, motions.parse({"file": str(path), "fps": 120}))
+
+            rows.append((f"read and retarget to the {name} dummy", _median_ms(lambda: load(clip), repeats)))
+        rows.append(("our own BVH read back (simple)", _median_ms(lambda: load(own, simple), repeats)))
+    lines = [f"| {frames}-frame BVH | ms (median of {repeats}) |", "| --- | --- |"]
+    return "\n".join(lines + [f"| {what} | {ms:.0f} |" for what, ms in rows])
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark: ``sections`` maps a title
     (``"fit (x86_64, ...)"``) to its text, and replaces the section of the same benchmark (the title's first
@@ -381,4 +409,4 @@ def write_report(sections: dict[str, str], path: Path) -> None:
 
 
 BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh,
-           "kernels": bench_kernels, "commands": bench_commands}
+           "kernels": bench_kernels, "commands": bench_commands, "motions": bench_motions}

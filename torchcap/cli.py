@@ -16,6 +16,16 @@ from pathlib import Path
 from torchcap.errors import TorchcapError
 
 
+def _positive_rate(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of frames per second, got {text!r}") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive number of frames per second, got {text!r}")
+    return value
+
+
 def _positive_size(text: str) -> int:
     value = int(text)
     if value <= 0:
@@ -26,14 +36,59 @@ def _positive_size(text: str) -> int:
 # --- render ---------------------------------------------------------------------------------
 
 
-def _motion(body, body_name: str, name: str):
-    """``(T, P)`` the built-in motion ``name`` of the body; an unknown name lists that body's motions."""
-    from torchcap import bodies
+def _motion(body, body_name: str, name: str, args: argparse.Namespace | None = None):
+    """``(T, P)`` the built-in motion ``name`` of the body, or the clip file it names (brought in with the
+    command's ``--fps``, ``--skeleton``, ``--place`` and ``--joints``); an unknown name lists the body's motions."""
+    from torchcap import bodies, motions
 
+    if motions.is_file(name):
+        return motions.poses(body, _motion_spec(name, args))
     known = bodies.motion_names(body_name)
     if name not in known:
-        raise TorchcapError(f"unknown motion {name!r} for the {body_name} body; choose from {', '.join(known)}")
+        raise TorchcapError(f"unknown motion {name!r} for the {body_name} body; choose from {', '.join(known)} "
+                            "or give a .bvh or .amc file")
     return body.motion(name)
+
+
+def _clip_summary(args: argparse.Namespace, body) -> list[str]:
+    """What retargeting did to a clip given as ``--motion`` (error, clamped joints), for a command's summary."""
+    from torchcap import motions
+
+    if getattr(args, "motion", None) is None or not motions.is_file(args.motion):
+        return []
+    result = motions.load(body, _motion_spec(args.motion, args))
+    if result.exact:
+        return ["  a torchcap BVH of this body: postures read from its channels"]
+    clamped = (f"{result.clamped_frames} of {result.poses.shape[0]} frames clamped to the joint limits (by up to "
+               f"{max(deg for _, deg in result.clamped.values()):.1f} degrees; torchcap motion-info says which)"
+               if result.clamped else "every posture within the joint limits")
+    return [f"  retargeted by the {result.scheme} names: error {float(result.error_mm.mean()):.1f} mm, {clamped}"]
+
+
+def _motion_spec(path: str, args: argparse.Namespace | None):
+    """The :class:`torchcap.motions.MotionSpec` of a clip named on the command line."""
+    from torchcap import motions
+
+    table: dict = {"file": path}
+    for key in ("fps", "skeleton", "place"):
+        if args is not None and getattr(args, key, None) is not None:
+            table[key] = getattr(args, key)
+    if args is not None and getattr(args, "joints", None) is not None:
+        table["joints"] = _joints_file(args.joints)
+    return motions.parse(table, ".", "--motion")
+
+
+def _joints_file(path: str) -> dict:
+    """``--joints FILE.toml``: a table ``landmark = "joint name"``."""
+    import tomllib
+
+    try:
+        raw = tomllib.loads(Path(path).read_text())
+    except OSError as err:
+        raise TorchcapError(f"--joints: cannot read {path}: {err.strerror or err}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise TorchcapError(f"--joints: {path} is not valid TOML: {err}") from None
+    return raw.get("joints", raw)
 
 
 def _postures(args: argparse.Namespace, body):
@@ -49,7 +104,7 @@ def _postures(args: argparse.Namespace, body):
             raise TorchcapError(f"--poses {args.poses} holds frame(s) {', '.join(map(str, twice[:5]))} twice")
         chosen = select_frames(frame_ids, args.frames)
         return str(args.poses), chosen, poses[[frame_ids.index(f) for f in chosen]]
-    poses = _motion(body, args.body, args.motion)
+    poses = _motion(body, args.body, args.motion, args)
     frame_ids = list(range(poses.shape[0]))
     sel = parse_frames(args.frames)
     if sel is not None:
@@ -118,6 +173,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
+    for line in _clip_summary(args, body):
+        print(line)
     if not condition.is_ideal:
         changed = ", ".join(f"{k} {v:g}" for k, v in condition.to_dict().items() if v and k != "seed")
         print(f"  condition {args.condition} ({changed}; seed {condition.seed}): {missing} mask(s) missing"
@@ -148,7 +205,7 @@ def _whole_motion(args: argparse.Namespace, body, frame_ids: list[int]):
     if args.poses is not None:
         ids, poses = read_poses(args.poses, args.body)
         return poses, [ids.index(f) for f in frame_ids]
-    return _motion(body, args.body, args.motion), frame_ids
+    return _motion(body, args.body, args.motion, args), frame_ids
 
 
 def cmd_mesh(args: argparse.Namespace) -> int:
@@ -165,7 +222,7 @@ def cmd_mesh(args: argparse.Namespace) -> int:
                                 f"{frame_runs(sorted(set(frame_ids))) or 'none'}")
         pose = poses[frame_ids.index(args.frame)]
     else:
-        poses = _motion(body, args.body, args.motion)
+        poses = _motion(body, args.body, args.motion, args)
         if not 0 <= args.frame < poses.shape[0]:
             raise TorchcapError(f"--frame must be in 0..{poses.shape[0] - 1} for {args.motion}")
         pose = poses[args.frame]
@@ -671,9 +728,10 @@ def _motion_help() -> str:
 
     per_body = {name: bodies.motion_names(name) for name in bodies.names()}
     if len({frozenset(motions) for motions in per_body.values()}) == 1:
-        return "a built-in motion of the body chosen by --body: " + ", ".join(next(iter(per_body.values())))
+        return ("a built-in motion of the body chosen by --body: " + ", ".join(next(iter(per_body.values())))
+                + "; or a .bvh or .amc clip file")
     return "a built-in motion of the body chosen by --body: " + "; ".join(
-        f"{name}: {', '.join(motions)}" for name, motions in per_body.items())
+        f"{name}: {', '.join(motions)}" for name, motions in per_body.items()) + "; or a .bvh or .amc clip file"
 
 
 def _add_posture_source(p, poses_help: str) -> None:
@@ -683,6 +741,23 @@ def _add_posture_source(p, poses_help: str) -> None:
     source.add_argument("--poses", metavar="FILE.csv",
                         help="postures from a CSV of frame + the body's parameters, as render and capture write "
                              "(poses.csv), instead of --motion; " + poses_help)
+    _add_clip_options(p)
+
+
+def _add_clip_options(p) -> None:
+    """How a clip file given as ``--motion`` is brought in (:mod:`torchcap.motions`)."""
+    from torchcap.motions import DEFAULT_FPS, PLACES
+
+    group = p.add_argument_group("a clip file given as --motion (.bvh, .amc)")
+    group.add_argument("--fps", type=_positive_rate, help=f"resample the clip to this rate (default: {DEFAULT_FPS:g})")
+    group.add_argument("--skeleton", metavar="FILE.asf",
+                       help="the skeleton of an .amc (default: <folder>/<prefix>.asf, prefix the name before the "
+                            "first '_', or the only .asf)")
+    group.add_argument("--place", choices=PLACES, help="centre: the path centred over the origin, feet on the floor "
+                                                       "(default); keep: as recorded (the default for a BVH "
+                                                       "torchcap wrote)")
+    group.add_argument("--joints", metavar="FILE.toml", help="landmark = \"joint name\" lines for a skeleton whose "
+                                                            "names no built-in table knows (docs/motions.md)")
 
 
 def _add_render(p) -> None:
@@ -712,6 +787,59 @@ def _add_mesh(p) -> None:
                                                 f"({', '.join(MESH_SUFFIXES)})")
     _add_body_argument(p)
     p.set_defaults(func=cmd_mesh)
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """Write a motion (true or fitted postures) for other tools: BVH, C3D, TRC, CSV of joint centres, GLB."""
+    from torchcap.bodies import make
+    from torchcap.motions import DEFAULT_FPS
+    from torchcap.motions.export import WRITERS, write
+    from torchcap.outputs import output_file
+
+    out = output_file(args.out, tuple(WRITERS))
+    body = make(args.body)
+    source, _, poses = _postures(args, body)
+    fps = DEFAULT_FPS if args.fps is None else args.fps
+    try:
+        write(body, poses, fps, out)
+    except OSError as err:
+        raise TorchcapError(f"cannot write {out}: {err.strerror or err}") from None
+    print(f"wrote {out}: {poses.shape[0]} frames of {source} ({args.body} body) at {fps:g} fps")
+    for line in _clip_summary(args, body):
+        print(line)
+    return 0
+
+
+def _add_export(p) -> None:
+    from torchcap.motions.export import WRITERS
+
+    _add_posture_source(p, "its rows are the frames, at --fps")
+    p.add_argument("--out", required=True, help=f"file in an existing folder; the suffix picks the format "
+                                                f"({', '.join(WRITERS)})")
+    p.add_argument("--frames", help="frame range a:b (frame numbers, b excluded)")
+    _add_body_argument(p)
+    p.set_defaults(func=cmd_export)
+
+
+def cmd_motion_info(args: argparse.Namespace) -> int:
+    """What a clip holds and what retargeting it to a body does."""
+    from torchcap import motions
+    from torchcap.bodies import make
+
+    spec = _motion_spec(args.file, args)
+    clip = motions.read_clip(spec)
+    body = make(args.body)
+    result = motions.load(body, spec)
+    for line in motions.describe(clip, result, spec, body):
+        print(line)
+    return 0
+
+
+def _add_motion_info(p) -> None:
+    p.add_argument("file", help="a .bvh or .amc clip")
+    _add_body_argument(p)
+    _add_clip_options(p)
+    p.set_defaults(func=cmd_motion_info)
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
@@ -773,6 +901,14 @@ COMMANDS = {
     "mesh": ("export one posture of a motion as a triangle mesh (PLY, OBJ, GLB, STL)", _add_mesh,
              ["torchcap mesh --motion walk --frame 10 --out walk10.ply",
               "torchcap mesh --body mesh --motion gymnastics --out gym.glb"]),
+    "export": ("write a motion's postures (built-in, a clip, or a poses CSV, true or fitted) as BVH, C3D, TRC, a CSV "
+               "of joint centres or an animated GLB", _add_export,
+               ["torchcap export --poses improved.csv --body simple --fps 25 --out improved.bvh",
+                "torchcap export --motion walk --body mesh --out walk.glb"]),
+    "motion-info": ("what a BVH or ASF/AMC clip holds and how it retargets to a body: frames, joints mapped, "
+                    "retargeting error, clamped joints", _add_motion_info,
+                    ["torchcap motion-info clips/cmu/07_01.amc",
+                     "torchcap motion-info dance.bvh --body mesh --fps 30"]),
     "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve,
               ["torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 20 --frames 0:1 --out hull.ply",
                "torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 35 --json"]),

@@ -119,3 +119,53 @@ def page_json(html: str) -> dict:
 def page_array(data: dict, ref: dict) -> np.ndarray:
     """The array a page's ``{"blob": k, "shape": [...]}`` reference names (:func:`page_json`'s data)."""
     return data["arrays"][ref["blob"]].reshape(ref["shape"])
+
+
+#: a Mixamo-style skeleton (name, parent, offset in cm, y up, facing +z) for :func:`synthetic_bvh`
+_BVH_JOINTS = [("Hips", -1, (0, 0, 0)), ("Spine", 0, (0, 9, 0)), ("Spine1", 1, (0, 22, 0)), ("Neck", 2, (0, 20, 0)),
+               ("Head", 3, (0, 10, 0))]
+for _side, _x in (("Left", 1), ("Right", -1)):
+    _k = len(_BVH_JOINTS)
+    _BVH_JOINTS += [(f"{_side}Shoulder", 2, (_x * 4, 17, 0)), (f"{_side}Arm", _k, (_x * 14, 0, 0)),
+                    (f"{_side}ForeArm", _k + 1, (_x * 28, 0, 0)), (f"{_side}Hand", _k + 2, (_x * 26, 0, 0))]
+for _side, _x in (("Left", 1), ("Right", -1)):
+    _k = len(_BVH_JOINTS)
+    _BVH_JOINTS += [(f"{_side}UpLeg", 0, (_x * 9, -6, 0)), (f"{_side}Leg", _k, (0, -44, 0)),
+                    (f"{_side}Foot", _k + 1, (0, -42, 0)), (f"{_side}ToeBase", _k + 2, (0, -6, 13))]
+
+
+def synthetic_bvh(frames: int, fps: float = 120.0) -> str:
+    """The text of a BVH as motion-capture libraries hold them (Mixamo names, y up, centimetres, channels
+    ``Zrotation Xrotation Yrotation``): a walk along +z, a step cycle per second (tests, benchmarks)."""
+    children: dict[int, list[int]] = {}
+    for k, (_, parent, _) in enumerate(_BVH_JOINTS):
+        children.setdefault(parent, []).append(k)
+    lines = ["HIERARCHY"]
+
+    def block(k: int, depth: int) -> None:
+        name, parent, offset = _BVH_JOINTS[k]
+        pad = "  " * depth
+        channels = ("6 Xposition Yposition Zposition " if parent < 0 else "3 ") + "Zrotation Xrotation Yrotation"
+        lines.extend([f"{pad}{'ROOT' if parent < 0 else 'JOINT'} {name}", f"{pad}{{",
+                      f"{pad}  OFFSET {offset[0]} {offset[1]} {offset[2]}", f"{pad}  CHANNELS {channels}"])
+        for child in children.get(k, []):
+            block(child, depth + 1)
+        if k not in children:
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET 0 5 0", f"{pad}  }}"])
+        lines.append(f"{pad}}}")
+
+    block(0, 0)
+    phase = 2 * np.pi * np.arange(frames) / fps
+    values = np.zeros((frames, 3 + 3 * len(_BVH_JOINTS)))
+    values[:, 1], values[:, 2] = 95 + 2 * np.cos(2 * phase), 120 * np.arange(frames) / fps
+    names = [j[0] for j in _BVH_JOINTS]
+    for side, sign in (("Left", 1.0), ("Right", -1.0)):
+        swing = sign * np.sin(phase)
+        columns = {f"{side}UpLeg": (0, -25 * swing, 0), f"{side}Leg": (0, 20 + 20 * np.cos(phase + sign), 0),
+                   f"{side}Arm": (-sign * 70, 20 * swing, 0), f"{side}ForeArm": (0, 0, -sign * 30)}
+        for joint, (z, x, y) in columns.items():
+            c = 3 + 3 * names.index(joint)  # after the root's six
+            values[:, c:c + 3] = np.stack([np.broadcast_to(v, (frames,)) for v in (z, x, y)], -1)
+    lines += ["MOTION", f"Frames: {frames}", f"Frame Time: {1 / fps:.8f}"]
+    lines += [" ".join(f"{v:.5f}" for v in row) for row in values]
+    return "\n".join(lines) + "\n"

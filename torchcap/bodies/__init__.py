@@ -85,26 +85,30 @@ def parameter_names(body_name: str) -> list[str]:
 
 
 @cache
-def _heading_and_length(body_name: str, name: str) -> tuple[tuple[float, ...], int]:
+def _heading_and_length(body_name: str, motion) -> tuple[tuple[float, ...], int]:
+    from torchcap.motions import poses as motion_poses
+
     body = _shared(body_name)
-    poses = body.motion(name)
+    poses = motion_poses(body, motion)
     return tuple(body.heading(poses).tolist()), poses.shape[0]
 
 
-def initial_heading(body_name: str, name: str, frame: int = 0) -> float:
-    """The subject's facing direction (rad) at ``frame`` of a built-in motion (:meth:`Body.heading`).
+def initial_heading(body_name: str, motion, frame: int = 0) -> float:
+    """The subject's facing direction (rad) at ``frame`` of a motion (a built-in name or a
+    :class:`torchcap.motions.MotionSpec`; :meth:`Body.heading`).
 
     The one prior knowledge a capture may use (section 3.5): it starts the first frame's fit only.
     """
-    return _heading_and_length(body_name, name)[0][frame]
+    return _heading_and_length(body_name, motion)[0][frame]
 
 
-def motion_length(body_name: str, name: str) -> int:
-    """Frames of a built-in motion (generated once per process)."""
-    if name not in motion_names(body_name):
-        raise TorchcapError(f"unknown motion {name!r} for the {body_name} body; choose from "
+def motion_length(body_name: str, motion) -> int:
+    """Frames of a motion: a built-in name (generated once per process) or a file's
+    (:class:`torchcap.motions.MotionSpec`, retargeted once per process)."""
+    if isinstance(motion, str) and motion not in motion_names(body_name):
+        raise TorchcapError(f"unknown motion {motion!r} for the {body_name} body; choose from "
                             f"{', '.join(motion_names(body_name))}")
-    return _heading_and_length(body_name, name)[1]
+    return _heading_and_length(body_name, motion)[1]
 
 
 __all__ = ["Body", "register", "unregister", "names", "make", "check", "motion_names", "segment_names",

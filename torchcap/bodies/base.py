@@ -22,7 +22,8 @@ What a subclass implements (abstract below):
 The rest have defaults that a body may override: :meth:`clamp`, :meth:`part_errors` and
 :meth:`posture_error` (the paper's section 4.2 measures over segment axes), :meth:`first_frame_starts`,
 :attr:`limbs` (the alternative limb configurations the tracker tries, :class:`Limb`), :meth:`heading`,
-:meth:`posed_mesh`.
+:meth:`posed_mesh`, :meth:`lowest_point`, and :attr:`chain` (recorded clips are retargeted through it; a body
+without one takes built-in motions only).
 """
 
 from __future__ import annotations
@@ -182,7 +183,20 @@ class Body(abc.ABC):
         """One posture ``(P,)`` as a ``trimesh.Trimesh`` (``torchcap mesh``)."""
         raise NotImplementedError(f"the {self.name} body has no mesh export")
 
+    def lowest_point(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` the height of the body's lowest surface point (m); by default its lowest segment end."""
+        sk = self.forward(poses)
+        return torch.minimum(sk.starts[..., 2].amin(-1), sk.ends[..., 2].amin(-1))
+
     # --- motions ------------------------------------------------------------------------------
+    @property
+    def chain(self):
+        """The kinematic chain recorded clips are retargeted through (:class:`torchcap.bodies.chain.Chain`)."""
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError(f"the {self.name} body has no kinematic chain (torchcap.bodies.chain): recorded motions "
+                            "cannot be retargeted to it")
+
     @abc.abstractmethod
     def motion_names(self) -> tuple[str, ...]:
         """The built-in motions."""

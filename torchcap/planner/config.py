@@ -7,11 +7,12 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from torchcap.bodies import motion_length, motion_names
+from torchcap.bodies import motion_length
 from torchcap.bodies import names as body_names
 from torchcap.conditions.spec import IDEAL, Condition, parse_conditions
 from torchcap.errors import TorchcapError
 from torchcap.fitting import objective_names
+from torchcap.motions import Motion, MotionSpec
 from torchcap.sweep.config import _fail
 
 MOUNTS = ("walls", "ceiling")
@@ -42,6 +43,8 @@ class PlanConfig:
     """What the search optimises."""
     validate: tuple[str, ...] = ()
     """Held-out motions: reported, never used by the search."""
+    motion_files: tuple[tuple[str, MotionSpec], ...] = ()
+    """``(label, spec)`` of each motion (searched or held out) read from a file."""
     body: str = "simple"
     voxel_mm: float = 35.0
     objective: str = "improved"
@@ -68,6 +71,10 @@ class PlanConfig:
     raw: dict = field(default_factory=dict, compare=False)
     """The table as read (written back into the output folder)."""
 
+    def motion(self, name: str) -> Motion:
+        """The motion called ``name``: a built-in name, or a file's :class:`~torchcap.motions.MotionSpec`."""
+        return dict(self.motion_files).get(name, name)
+
     @property
     def lens_range(self) -> tuple[float, float] | None:
         """``(f_min, f_max)`` pixels when the focal length is searched; None when it is fitted."""
@@ -84,7 +91,8 @@ class PlanConfig:
                 "lens": self.lens if isinstance(self.lens, str) else list(self.lens), "aim": self.aim,
                 "motions": list(self.motions), "body": self.body, "voxel_mm": self.voxel_mm,
                 "objective": self.objective, "condition": self.condition_set.to_dict(), "population": self.population,
-                "seed": self.seed, "screen_frames": self.screen_frames, "screen_iterations": self.screen_iterations}
+                "seed": self.seed, "screen_frames": self.screen_frames, "screen_iterations": self.screen_iterations,
+                **({"motion_files": {n: s.settings() for n, s in self.motion_files}} if self.motion_files else {})}
 
 
 KNOWN = {"title", "notes", "cameras", "room", "mount", "height", "active", "image_size", "lens", "aim", "motions",
@@ -130,15 +138,11 @@ def _box(raw: dict, key: str, default, where: str) -> tuple[float, ...]:
     return box
 
 
-def _motions(raw: dict, key: str, default: list, body: str, where: str, empty: bool) -> tuple[str, ...]:
-    v = raw.get(key, default)
-    names = motion_names(body)
-    if not isinstance(v, list) or (not v and not empty) or not all(isinstance(m, str) and m in names for m in v):
-        _fail(where, key, f"must be a {'' if empty else 'non-empty '}list of built-in motions ({', '.join(names)}), "
-                          f"got {v!r}")
-    if len(set(v)) != len(v):
-        _fail(where, key, f"lists a motion twice: {v}")
-    return tuple(v)
+def _motions(raw: dict, key: str, default: list, body: str, base, where: str, empty: bool, active):
+    """``(names, {label: MotionSpec})`` of a list of motions: built-in names or clip files (as in sweeps)."""
+    from torchcap.sweep.config import parse_motions
+
+    return parse_motions({key: raw.get(key, default)}, body, base, where, active, key=key, empty=empty)
 
 
 def _mount(raw: dict, where: str) -> tuple[str, ...]:
@@ -192,8 +196,9 @@ def parse_plan(raw: dict, base: str | Path = ".", where: str = "plan config") ->
     body = raw.get("body", "simple")
     if body not in body_names():
         _fail(where, "body", f"must be one of {', '.join(body_names())}, got {body!r}")
-    motions = _motions(raw, "motions", ["walk"], body, where, empty=False)
-    validate = _motions(raw, "validate", [], body, where, empty=True)
+    motions, files = _motions(raw, "motions", ["walk"], body, base, where, False, active)
+    validate, held_out = _motions(raw, "validate", [], body, base, where, True, active)
+    files = {**files, **held_out}
     voxel = raw.get("voxel_mm", 35)
     if not _number(voxel) or not 1 <= voxel <= 500:
         _fail(where, "voxel_mm", f"must be a voxel size in mm (1 to 500), got {voxel!r}")
@@ -214,18 +219,21 @@ def parse_plan(raw: dict, base: str | Path = ".", where: str = "plan config") ->
     config = PlanConfig(
         cameras=cameras, room=room, active=active, mount=_mount(raw, where), height=_height(raw, room, where),
         image_size=_image_size(raw, where), lens=_lens(raw, where), aim=aim, motions=motions, validate=validate,
+        motion_files=tuple(files.items()),
         body=body, voxel_mm=float(voxel), objective=objective, condition=name, condition_set=condition,
         generations=_whole(raw, "generations", 30, 1, where), population=_whole(raw, "population", 16, 2, where),
-        seed=_whole(raw, "seed", 0, 0, where), screen_frames=_screen_frames(raw, motions, body, where),
+        seed=_whole(raw, "seed", 0, 0, where), screen_frames=_screen_frames(raw, motions, body, files, where),
         screen_iterations=_whole(raw, "screen_iterations", 60, 1, where),
-        finalists=_whole(raw, "finalists", 3, 1, where), frames=_frames(raw, motions, validate, body, where),
+        finalists=_whole(raw, "finalists", 3, 1, where),
+        frames=_frames(raw, motions, validate, body, files, where),
         validate_objectives=tuple(chosen),
         title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base), raw=dict(raw))
     _check_grid(config, where)
     return config
 
 
-def _frames(raw: dict, motions: tuple[str, ...], validate: tuple[str, ...], body: str, where: str) -> str | None:
+def _frames(raw: dict, motions: tuple[str, ...], validate: tuple[str, ...], body: str, files: dict,
+            where: str) -> str | None:
     frames = raw.get("frames")
     if frames is None:
         return None
@@ -239,14 +247,14 @@ def _frames(raw: dict, motions: tuple[str, ...], validate: tuple[str, ...], body
     except TorchcapError as err:
         _fail(where, "frames", str(err))
     for m in motions + validate:
-        if not _frame_ids(frames, motion_length(body, m)):
+        if not _frame_ids(frames, motion_length(body, files.get(m, m))):
             _fail(where, "frames", f"{frames!r} selects no frame of {m}")
     return frames
 
 
-def _screen_frames(raw: dict, motions: tuple[str, ...], body: str, where: str) -> int:
+def _screen_frames(raw: dict, motions: tuple[str, ...], body: str, files: dict, where: str) -> int:
     n = _whole(raw, "screen_frames", 3, 1, where)
-    shortest = min(motion_length(body, m) for m in motions)
+    shortest = min(motion_length(body, files.get(m, m)) for m in motions)
     if n > shortest - 1:
         _fail(where, "screen_frames", f"{n} is more than the {shortest - 1} frames after the first of the shortest "
                                       "search motion")

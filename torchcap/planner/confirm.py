@@ -17,9 +17,13 @@ def sweep_config(config: PlanConfig, rigs: list[str], motions: tuple[str, ...], 
     """The sweep of ``rigs`` (preset names or calibration paths relative to ``base``) under the plan's body, voxel
     size, active area (as carving bounds), image size and condition; its rows split into at least ``workers``
     batches per motion, so that every worker has one."""
+    from torchcap.motions import MotionSpec
     from torchcap.sweep import parse_config
+    from torchcap.sweep.config import motion_table
 
-    raw: dict = {"title": title, "body": config.body, "motions": list(motions), "rigs": list(rigs),
+    sources = [config.motion(m) for m in motions]
+    listed = [motion_table(s) if isinstance(s, MotionSpec) else s for s in sources]
+    raw: dict = {"title": title, "body": config.body, "motions": listed, "rigs": list(rigs),
                  "voxel_mm": [config.voxel_mm], "bounds": list(config.active), "image_size": list(config.image_size),
                  "fit": {"objective": list(objectives)}}
     if frames is not None:

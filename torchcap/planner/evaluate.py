@@ -48,10 +48,11 @@ def _views(config: PlanConfig, body, rigs: list[Rig], motion: str):
     true postures ``(K*F, P)`` and the starts (the true postures of the frames before) of ``K`` candidates at the
     motion's screen frames (candidate-major)."""
     from torchcap import conditions
+    from torchcap.motions import poses as motion_poses
     from torchcap.sweep.run import _renders_differently
 
     condition = config.condition_set
-    poses = body.motion(motion)
+    poses = motion_poses(body, config.motion(motion))
     ids = screen_frame_ids(poses.shape[0], config.screen_frames)
     masks, given, missing = [], [], []
     for rig in rigs:

@@ -4,7 +4,8 @@ finalists confirmed by the full evaluation, the best rig validated against the p
 
 The output folder (:class:`PlanFolder`):
 
-    plan.toml           the config as given, the settings compared on resume, the code fingerprint
+    plan.toml           the config as given and its folder (clip paths are relative to it), the settings compared on
+                        resume, the code fingerprint
     plan.csv            every candidate evaluated: generation, parameters, cameras, feasibility, scores
     search.pkl          the optimiser after the last finished generation (a rerun continues from it)
     finalists/          a sweep folder: the finalists' full evaluation (rigs/ holds their calibrations)
@@ -74,7 +75,8 @@ class PlanFolder(Store):
                 raise TorchcapError(f"{self.out} holds generations computed by other torchcap code (code fingerprint "
                                     f"{previous.get('code')}, this code {code_fingerprint()}); use another --out, or "
                                     f"delete {self.state} and {self.csv} to search again")
-        text = tomli_w.dumps({"config": self.plan.raw, "settings": now, "code": code_fingerprint()})
+        text = tomli_w.dumps({"config": self.plan.raw, "base": self.plan.base, "settings": now,
+                              "code": code_fingerprint()})
         _atomic_write(stored, text)
 
     def load(self):

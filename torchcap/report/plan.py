@@ -23,8 +23,9 @@ def write_plan_report(out: str | Path) -> Path:
     out = Path(out)
     if not (out / "plan.toml").is_file() or not (out / "plan.csv").is_file():
         raise TorchcapError(f"{out} is not a plan folder with finished generations (plan.toml, plan.csv)")
-    raw = tomllib.loads((out / "plan.toml").read_text())["config"]
-    config = parse_plan(raw, base=out, where=str(out / "plan.toml"))
+    stored = tomllib.loads((out / "plan.toml").read_text())
+    base = stored.get("base", out)  # older plan folders: no clips, nothing relative to resolve
+    config = parse_plan(stored["config"], base=base, where=str(out / "plan.toml"))
     rows = pd.read_csv(out / "plan.csv")
     plt = _plt()
     lines = [f"# {config.title or 'Studio plan'}", "",

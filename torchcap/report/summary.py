@@ -6,7 +6,7 @@ from __future__ import annotations
 import pandas as pd
 
 from torchcap import bodies
-from torchcap.bodies import motion_length
+from torchcap.bodies import motion_length, motion_names
 from torchcap.report.paper import published
 
 
@@ -14,6 +14,12 @@ def error_column(body: str) -> str:
     """The results column of the paper's error measure for the body named ``body``
     (:attr:`torchcap.bodies.base.Body.error_column`)."""
     return bodies.make(body).error_column
+
+
+def whole_motion(body: str, motion: str, frames: int) -> bool:
+    """Whether ``frames`` frames are the whole of a built-in motion (the paper's figures are over whole
+    sequences of its own motions; a clip from a file has none)."""
+    return motion in motion_names(body) and frames == motion_length(body, motion)
 
 
 def summary_table(table: pd.DataFrame, body: str) -> pd.DataFrame:
@@ -27,7 +33,7 @@ def summary_table(table: pd.DataFrame, body: str) -> pd.DataFrame:
     column = error_column(body)
     for (m, r, v, c, o), g in with_condition(table).groupby(keys, sort=False):
         e = g[column].to_numpy(dtype=float)
-        whole = len(g) == motion_length(body, m)
+        whole = whole_motion(body, m, len(g))
         paper = published(m, r, v, body) if whole and c == "ideal" else None  # over whole sequences, ideal
         rows.append({"motion": m, "rig": r, "voxel_mm": v, "condition": c, "objective": o, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),

@@ -5,7 +5,8 @@ Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
     title = "Table 1"                 # report title
     notes = "..."                     # markdown added to the report (discussion)
     body = "simple"                   # or "mesh" (torchcap.bodies); mesh rows add vertex_error_mm
-    motions = ["walk"]                # built-in motions
+    motions = ["walk", "clips/dance.bvh", { file = "cmu/07_01.amc", fps = 25, frames = "0:60" }]
+                                      # built-in motions, or clips (paths relative to the config; torchcap.motions)
     rigs = ["P1", "P1+top"]           # presets joined by '+', or paths to calibration TOML files
     voxel_mm = [50, 35, 20]
     bounds = [-2, -2, 0, 2, 2, 2.2]   # carving bounds, metres (default: the 4 m x 4 m active area)
@@ -23,6 +24,7 @@ Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
 
     [run]
     rows_per_task = 0                 # (rig, voxel) rows per batch; 0: all rows of a motion
+    export = ["bvh"]                  # also write every row's fitted motion (exports/; bvh, c3d, trc, csv, glb)
 
 An unknown key, a missing one or a bad value is a :class:`~torchcap.errors.TorchcapError` that names the key.
 Relative rig paths are resolved against the config file's folder.
@@ -42,6 +44,8 @@ from torchcap.bodies import names as body_names
 from torchcap.conditions.spec import IDEAL, Condition, parse_conditions
 from torchcap.errors import TorchcapError
 from torchcap.fitting import FitConfig, objective_names
+from torchcap.motions import Motion, MotionSpec
+from torchcap.motions import parse as parse_motion
 
 #: What a fit sees of each hull: its largest component (the paper's tracker) or all of it.
 COMPONENTS = ("connected", "all")
@@ -53,6 +57,7 @@ class SweepConfig:
     """A validated sweep; build it with :func:`load_config` or :func:`parse_config`."""
 
     motions: tuple[str, ...]
+    """The motions' names: built-in ones, or the labels of :attr:`motion_files`."""
     rigs: tuple[str, ...]
     voxel_mm: tuple[float, ...]
     body: str = "simple"
@@ -66,14 +71,22 @@ class SweepConfig:
     fit: dict = field(default_factory=dict)
     """FitConfig options other than the objective."""
     rows_per_task: int = 0
+    export: tuple[str, ...] = ()
+    """Formats every row's fitted motion is also written in (``exports/``, :mod:`torchcap.motions.export`)."""
     conditions: tuple[str, ...] = ("ideal",)
     """The condition sets swept over, in order."""
     condition_sets: tuple[tuple[str, Condition], ...] = ()
     """The ``[condition.NAME]`` definitions (``ideal`` is built in)."""
+    motion_files: tuple[tuple[str, MotionSpec], ...] = ()
+    """``(label, spec)`` of each motion read from a file."""
     title: str = ""
     notes: str = ""
     base: str = "."
     """Folder that relative rig paths are resolved against (the config file's)."""
+
+    def motion(self, name: str) -> Motion:
+        """The motion called ``name`` in results: a built-in name, or a file's :class:`MotionSpec`."""
+        return dict(self.motion_files).get(name, name)
 
     def condition(self, name: str) -> Condition:
         """The condition set named ``name``."""
@@ -98,13 +111,26 @@ class SweepConfig:
                     "fit": {k: self.fit[k] for k in sorted(self.fit)}, "rows_per_task": self.rows_per_task}
         if self.condition_sets:  # a set's magnitudes change its rows (absent: the settings of older sweeps)
             settings["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
+        if self.motion_files:  # a clip's file and how it is brought in (absent: the settings of older sweeps)
+            settings["motion_files"] = {name: spec.settings() for name, spec in self.motion_files}
+        return settings
+
+    def motion_settings(self, name: str) -> dict:
+        """:meth:`settings` as they change the rows of motion ``name``: the shared ones and that clip's own (a
+        clip added to the list leaves the other motions' rows, and their files' names, as they were)."""
+        settings = self.settings()
+        files = settings.pop("motion_files", {})
+        if name in files:
+            settings["motion_file"] = files[name]
         return settings
 
     def to_toml(self) -> dict:
-        out = {"title": self.title, "body": self.body, "motions": list(self.motions), "rigs": list(self.rigs),
+        files = dict(self.motion_files)
+        motions = [motion_table(files[m]) if m in files else m for m in self.motions]
+        out = {"title": self.title, "body": self.body, "motions": motions, "rigs": list(self.rigs),
                "voxel_mm": list(self.voxel_mm), "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
                "components": self.components, "fit": {"objective": list(self.objectives), **self.fit},
-               "run": {"rows_per_task": self.rows_per_task},
+               "run": {"rows_per_task": self.rows_per_task, **({"export": list(self.export)} if self.export else {})},
                "notes": self.notes, "base": self.base}
         if self.frames is not None:
             out["frames"] = self.frames
@@ -112,6 +138,61 @@ class SweepConfig:
             out["conditions"] = list(self.conditions)
             out["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
         return out
+
+
+def _export_formats(run: dict, where: str) -> tuple[str, ...]:
+    from torchcap.motions.export import WRITERS
+
+    known = [suffix.lstrip(".") for suffix in WRITERS]
+    formats = run.get("export", [])
+    if isinstance(formats, str):
+        formats = [formats]
+    if not isinstance(formats, list) or not all(isinstance(f, str) and f.lower().lstrip(".") in known for f in formats):
+        _fail(where, "run.export", f"must list formats among {', '.join(known)}, got {formats!r}")
+    return tuple(dict.fromkeys(f.lower().lstrip(".") for f in formats))
+
+
+def motion_table(spec: MotionSpec) -> dict:
+    """A file motion as the table that parses back to it (absolute paths)."""
+    table: dict[str, Any] = {"file": spec.file, "label": spec.label, "fps": spec.fps}
+    if spec.place is not None:
+        table["place"] = spec.place
+    if spec.skeleton:
+        table["skeleton"] = spec.skeleton
+    if spec.frames is not None:
+        table["frames"] = spec.frames
+    if spec.joints:
+        table["joints"] = dict(spec.joints)
+    return table
+
+
+def parse_motions(raw: dict, body: str, base, where: str, bounds, key: str = "motions", empty: bool = False,
+                  missing_ok: bool = False) -> tuple[tuple[str, ...], dict[str, MotionSpec]]:
+    """A list of motions (``raw[key]``): names (built-in ones and the files' labels) and ``{label: MotionSpec}``;
+    every file is read and retargeted now, so that a bad one fails before any work (``missing_ok``: a missing
+    file is let through, unread)."""
+    value = raw[key]
+    if isinstance(value, (str, dict)):
+        value = [value]
+    if not isinstance(value, list) or (not value and not empty):
+        _fail(where, key, "must be a non-empty list")
+    known = motion_names(body)
+    names, files = [], {}
+    for item in value:
+        motion = parse_motion(item, base, f"{where}: key '{key}'", bounds, missing_ok)
+        if isinstance(motion, MotionSpec):
+            if motion.label in known:  # its rows would be taken for the built-in motion's (the paper's figures)
+                _fail(where, key, f"a clip's label must not be a built-in motion's name, got {motion.label!r}")
+            files[motion.label] = motion
+            if motion.digest:
+                motion_length(body, motion)
+        elif motion not in known:
+            _fail(where, key, f"must name built-in motions ({', '.join(known)}) or .bvh/.amc files, got {item!r}")
+        label = motion.label if isinstance(motion, MotionSpec) else motion
+        if label in names:
+            _fail(where, key, f"lists {label!r} twice (give a file another label = \"...\")")
+        names.append(label)
+    return tuple(names), files
 
 
 def load_config(path: str | Path) -> SweepConfig:
@@ -150,8 +231,10 @@ def _list(raw: dict, key: str, where: str, kind, check=None, message="", label: 
     return tuple(out)
 
 
-def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config") -> SweepConfig:
-    """Validate a config given as a dict (the parsed TOML)."""
+def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
+                 missing_clips: bool = False) -> SweepConfig:
+    """Validate a config given as a dict (the parsed TOML); ``missing_clips``: a clip that is not there is let
+    through (a stored sweep's, for its report)."""
     known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
              "conditions", "condition", "fit", "run"}
     for key in raw:
@@ -163,9 +246,6 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     body = raw.get("body", "simple")
     if body not in body_names():
         _fail(where, "body", f"must be one of {', '.join(body_names())}, got {body!r}")
-    names = motion_names(body)
-    motions = _list(raw, "motions", where, str, lambda m: m in names,
-                    f"must name built-in motions ({', '.join(names)})")
     rigs = _list(raw, "rigs", where, str, None, "must be rig names or calibration paths")
     voxels = _list(raw, "voxel_mm", where, (int, float), lambda v: 1 <= v <= 500,
                    "must be voxel sizes in mm (1 to 500)")
@@ -198,10 +278,15 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     components = raw.get("components", "connected")
     if components not in COMPONENTS:
         _fail(where, "components", f"must be one of {', '.join(repr(c) for c in COMPONENTS)}, got {components!r}")
-    for name in motions:
-        if not _frame_ids(frames, motion_length(body, name)):
-            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({motion_length(body, name)} frames)")
     from torchcap.cameras.presets import STUDIO_BOUNDS
+
+    motions, files = parse_motions(raw, body, base, where, bounds or STUDIO_BOUNDS, missing_ok=missing_clips)
+    for name in motions:
+        if name in files and not files[name].digest:
+            continue  # not there: its length is unknown
+        length = motion_length(body, files.get(name, name))
+        if not _frame_ids(frames, length):
+            _fail(where, "frames", f"{frames!r} selects no frame of {name} ({length} frames)")
 
     for spec in rigs:
         _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
@@ -210,8 +295,9 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
     if not isinstance(run, dict):
         _fail(where, "run", "must be a table")
     for key in run:
-        if key != "rows_per_task":
-            raise TorchcapError(f"{where}: unknown key 'run.{key}' (known: rows_per_task)")
+        if key not in ("rows_per_task", "export"):
+            raise TorchcapError(f"{where}: unknown key 'run.{key}' (known: rows_per_task, export)")
+    export = _export_formats(run, where)
     rows = run.get("rows_per_task", 0)
     if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
         _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
@@ -220,6 +306,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config")
                          image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
                          fit=fit, rows_per_task=rows, conditions=tuple(sets),
                          condition_sets=tuple((n, c) for n, c in sets.items() if n != "ideal"),
+                         motion_files=tuple(files.items()), export=export,
                          title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config

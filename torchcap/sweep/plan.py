@@ -33,7 +33,7 @@ class Task:
         """File stem of this task's output for one objective (stable across runs of the same config; an ideal
         group is named as before conditions existed, so older folders resume)."""
         groups = [[r, v] if c == "ideal" else [r, v, c] for r, v, c in self.groups]
-        text = json.dumps([self.motion, objective, groups, config.settings()], sort_keys=True)
+        text = json.dumps([self.motion, objective, groups, config.motion_settings(self.motion)], sort_keys=True)
         return f"{self.motion}-{objective}-{hashlib.sha1(text.encode()).hexdigest()[:12]}"
 
 
@@ -96,5 +96,5 @@ def units_of(config: SweepConfig, tasks: list[Task]) -> list[Unit]:
 
 def frame_count(config: SweepConfig, motion_name: str) -> int:
     """Frames of ``motion_name`` that the sweep fits."""
-    return len(_frame_ids(config.frames, motion_length(config.body, motion_name)))
+    return len(_frame_ids(config.frames, motion_length(config.body, config.motion(motion_name))))
 

@@ -14,6 +14,7 @@ import torch
 
 from torchcap.cameras import RigBatch
 from torchcap.errors import TorchcapError
+from torchcap.motions import poses as motion_poses
 from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, load_config
 from torchcap.sweep.plan import Task, Unit, frame_count, plan, units_of
 from torchcap.sweep.store import RESULT_COLUMNS, Store, _ordered
@@ -109,7 +110,7 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
     from torchcap.bodies import make
 
     body = make(config.body) if body is None else body
-    all_poses = body.motion(task.motion)
+    all_poses = motion_poses(body, config.motion(task.motion))
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
     studios = task.studios
@@ -283,8 +284,9 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     if done < n_frames:
         previous = state["poses"][-1] if done else None
         before = state["poses"][-2] if done > 1 else None
-        heading = torch.cat([torch.full((sizes[i],), initial_heading(config.body, t.motion, p.frame_ids[0]),
-                                        dtype=torch.float64) for i, (t, p) in enumerate(zip(tasks, prepared))])
+        facing = [initial_heading(config.body, config.motion(t.motion), p.frame_ids[0])
+                  for t, p in zip(tasks, prepared)]
+        heading = torch.cat([torch.full((sizes[i],), h, dtype=torch.float64) for i, h in enumerate(facing)])
         capture(body, targets(), heading, config.fit_config(objective), progress=record, previous=previous,
                 before=before, checkpoint=save)
     out = []
@@ -376,6 +378,7 @@ def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress:
     def keep(task, objective, table):
         if store is not None:
             store.save(task, objective, table)
+            export_rows(config, table, store.out / "exports")
         finished.append(table)
 
     try:
@@ -390,6 +393,34 @@ def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress:
     if not finished:
         return pd.DataFrame(columns=RESULT_COLUMNS)
     return _ordered(pd.concat(finished, ignore_index=True), config)
+
+
+def export_rows(config: SweepConfig, table: pd.DataFrame, folder: Path) -> list[Path]:
+    """Write each row's fitted motion of a finished table in the formats of ``[run] export`` (one file per motion,
+    rig, voxel, condition and objective, at the motion's rate); the files written."""
+    if not config.export:
+        return []
+    from torchcap.bodies import make
+    from torchcap.io import parse_frames
+    from torchcap.motions import DEFAULT_FPS, MotionSpec
+    from torchcap.motions.export import write
+
+    body = make(config.body)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    every = (parse_frames(config.frames) or slice(None)).step or 1  # frames = "0:40:2" keeps every second frame
+    keys = ["motion", "rig", "voxel_mm", "condition", "objective"]
+    for (motion, rig, voxel, condition, objective), rows in table.groupby(keys, sort=False):
+        source = config.motion(motion)
+        fps = (source.fps if isinstance(source, MotionSpec) else DEFAULT_FPS) / every
+        poses = torch.tensor(rows.sort_values("frame")[body.parameter_names()].to_numpy(), dtype=torch.float64)
+        stem = "-".join([motion, Path(str(rig)).stem if _is_path(rig) else rig, f"{float(voxel):g}mm", condition,
+                         objective])
+        for suffix in config.export:
+            path = folder / f"{stem}.{suffix}"
+            write(body, poses, fps, path)
+            written.append(path)
+    return written
 
 
 def _run_serial(config, tasks, store, bar, keep) -> None:

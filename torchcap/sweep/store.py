@@ -128,9 +128,12 @@ class Store:
             previous = tomllib.loads(stored.read_text())
             before = previous.get("settings", {})
             now = json.loads(json.dumps(_drop_none(self.config.settings())))
-            if before != now:
-                keys = [k for k in set(before) | set(now) if before.get(k) != now.get(k)]
-                raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(sorted(keys))}); "
+            clips_before, clips_now = before.pop("motion_files", {}), now.pop("motion_files", {})
+            changed = [f"motion_files.{m}" for m in sorted(set(clips_before) & set(clips_now))
+                       if clips_before[m] != clips_now[m]]  # a clip may be added; one already run may not change
+            if before != now or changed:
+                keys = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k)) + changed
+                raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(keys)}); "
                                     "use another --out, or delete the folder to start again")
             code = previous.get("code")
             if code != code_fingerprint() and self._computed():

@@ -85,12 +85,13 @@ def _render_needed(body, config, need: dict) -> dict:
     condition draws depend on its number only. In ideal conditions a rig whose cameras all belong to a larger one
     (P1 inside P1+top) takes its silhouettes from it, as the sweep did."""
     from torchcap import conditions
+    from torchcap.motions import poses as motion_poses
     from torchcap.sweep.config import _frame_ids
     from torchcap.sweep.run import _camera_subset, _rigs_for
 
     full, ids = {}, {}
     for motion, spec, _ in need:
-        all_poses = body.motion(motion)
+        all_poses = motion_poses(body, config.motion(motion))
         ids[motion] = _frame_ids(config.frames, all_poses.shape[0])
         full[(motion, spec)] = _rigs_for(config, spec, all_poses[ids[motion]], ids[motion])  # moving rigs: the path
     frames = {key: set(f) for key, f in need.items()}
@@ -111,11 +112,11 @@ def _render_needed(body, config, need: dict) -> dict:
         motion, spec, name = key
         order = sorted(frames[key])
         rigs = [full[(motion, spec)][ids[motion].index(f)] for f in order]
-        motion_poses = body.motion(motion)
+        poses = motion_poses(body, config.motion(motion))
         condition = config.condition(name)
-        masks = conditions.render(body, motion_poses, order, rigs, condition, spec)
+        masks = conditions.render(body, poses, order, rigs, condition, spec)
         out = conditions.apply(masks, rigs, condition, spec, motion, order)
-        seen[key] = {f: (motion_poses[f], r, m, g) for f, r, m, g in zip(order, out.rigs, out.masks, out.missing)}
+        seen[key] = {f: (poses[f], r, m, g) for f, r, m, g in zip(order, out.rigs, out.masks, out.missing)}
     for key, (other, cams) in parent.items():
         w, h = (int(v) for v in full[key[:2]][0].sizes.max(0).values)
         seen[key] = {f: (seen[other][f][0], full[key[:2]][ids[key[0]].index(f)], seen[other][f][2][cams, :h, :w],
@@ -177,12 +178,22 @@ def _active() -> tuple[float, ...]:
 
 
 def stored_config(raw: dict, out: str | Path):
-    """The :class:`~torchcap.sweep.config.SweepConfig` of a sweep folder's stored config (``sweep.toml``)."""
+    """The :class:`~torchcap.sweep.config.SweepConfig` of a sweep folder's stored config (``sweep.toml``); a clip
+    that is no longer there is let through (:func:`clips_as_run` says which)."""
     from torchcap.sweep.config import parse_config
 
     raw = dict(raw)
     base = raw.pop("base", ".")
-    return parse_config(raw, base=base, where=f"{out}/sweep.toml")
+    return parse_config(raw, base=base, where=f"{out}/sweep.toml", missing_clips=True)
+
+
+def clips_as_run(config, out: str | Path) -> dict[str, bool]:
+    """Per clip of a stored sweep: whether its file is here as the sweep read it (the digest it recorded)."""
+    import tomllib
+
+    stored = tomllib.loads((Path(out) / "sweep.toml").read_text()).get("settings", {}).get("motion_files", {})
+    return {name: bool(spec.digest) and stored.get(name, {}).get("digest") == spec.digest
+            for name, spec in config.motion_files}
 
 
 def load_sweep(out: str | Path):

@@ -38,7 +38,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -507,6 +507,13 @@ class MeshDummy(Body):
 
         return MeshHullDistance(self, points, rows, homog, slots)
 
+    def lowest_point(self, poses: torch.Tensor) -> torch.Tensor:
+        return self.vertices(poses)[..., 2].amin(-1)
+
+    @property
+    def chain(self):
+        return _chain()
+
     @property
     def limbs(self):
         from torchcap.bodies.limbs import humanoid_limbs
@@ -528,6 +535,34 @@ class MeshDummy(Body):
         f = self.faces
         a, b, c = v[:, f[:, 0]], v[:, f[:, 1]], v[:, f[:, 2]]
         return (a * torch.cross(b, c, dim=-1)).sum((-1, -2)) / 6.0
+
+
+#: the landmarks each segment's axis follows in a recorded clip, and how its twist is set (torchcap.bodies.chain)
+_LANDMARKS = {"pelvis": ("root", "spine", "left"), "trunk": ("spine", "neck", "left"), "head": ("neck", "head", None)}
+for _side, _s in (("right", "r"), ("left", "l")):
+    _LANDMARKS.update({f"{_side} upper arm": (f"shoulder_{_s}", f"elbow_{_s}", "bend"),
+                       f"{_side} forearm": (f"elbow_{_s}", f"wrist_{_s}", None),
+                       f"{_side} thigh": (f"hip_{_s}", f"knee_{_s}", "bend"),
+                       f"{_side} shank": (f"knee_{_s}", f"ankle_{_s}", None),
+                       f"{_side} foot": (f"ankle_{_s}", f"toe_{_s}", None)})
+_PAIRS = {"pelvis": (("hip_l", "hip_r"),), "trunk": (("shoulder_l", "shoulder_r"),)}
+
+
+@lru_cache(maxsize=1)
+def _chain():
+    from torchcap.bodies.chain import Chain, Link
+
+    links = []
+    for j, seg in enumerate(SEGMENTS):
+        start, end, twist = _LANDMARKS.get(seg.name, (None, None, None))
+        rest = np.subtract(seg.end, seg.joint)
+        rest = tuple(float(c) for c in rest / np.linalg.norm(rest))
+        params = tuple(range(PARAM_SLICES[j].start, PARAM_SLICES[j].stop))
+        links.append(Link(j, seg.parent, params, seg.axes, rest, start, end, seg.limits, twist,
+                          _PAIRS.get(seg.name, ()), from_rest=seg.name.endswith("foot")))
+    legs = tuple((SEGMENT_NAMES.index(f"{side} thigh"), SEGMENT_NAMES.index(f"{side} shank"))
+                 for side in ("right", "left"))
+    return Chain(tuple(links), (0, 1, 2), legs)
 
 
 def load_surface(path: str | Path = SURFACE_FILE) -> dict:

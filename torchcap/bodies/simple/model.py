@@ -378,6 +378,15 @@ class SimpleDummy(torch.nn.Module, Body):
         dims = (tuple(self.radii.tolist()), tuple(self.lengths.tolist()), tuple(self.trunk))
         return _surface_samples(self, dims, per_segment).clone()
 
+    def lowest_point(self, poses: torch.Tensor) -> torch.Tensor:
+        from torchcap.bodies.simple.motions import FLOOR_CLEARANCE, floor_contact_height
+
+        return poses[:, 2] - floor_contact_height(self, poses) + FLOOR_CLEARANCE
+
+    @property
+    def chain(self):
+        return _chain()
+
     @property
     def limbs(self):
         from torchcap.bodies.limbs import humanoid_limbs
@@ -394,6 +403,32 @@ class SimpleDummy(torch.nn.Module, Body):
 
     def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
         return {"posture_error_mm": self.posture_error(true_poses, fitted_poses)}
+
+
+#: the landmarks each segment's axis follows in a recorded clip (torchcap.bodies.chain); the pelvis segments keep
+#: zero angles (a recording's hip offsets are its own skeleton's, not a posture)
+_LANDMARKS = {"breast": ("root", "neck"), "neck": ("neck", "head"), "right shoulder": ("neck", "shoulder_r"),
+              "left shoulder": ("neck", "shoulder_l"), "right upper arm": ("shoulder_r", "elbow_r"),
+              "left upper arm": ("shoulder_l", "elbow_l"), "right forearm": ("elbow_r", "wrist_r"),
+              "left forearm": ("elbow_l", "wrist_l"), "right thigh": ("hip_r", "knee_r"),
+              "left thigh": ("hip_l", "knee_l"), "right shank": ("knee_r", "ankle_r"),
+              "left shank": ("knee_l", "ankle_l")}
+
+
+@lru_cache(maxsize=1)
+def _chain():
+    from torchcap.bodies.chain import Chain, Link
+
+    links = [Link(0, -1, (3, 4, 5), "zyx", (0.0, 0.0, 1.0), "root", "neck",
+                  (HEADING_LIMITS, SEGMENTS[0].limits[0], SEGMENTS[0].limits[1]), twist="left",
+                  pairs=(("hip_l", "hip_r"), ("shoulder_l", "shoulder_r")))]
+    for j, seg in enumerate(SEGMENTS[1:], 1):
+        start, end = _LANDMARKS.get(seg.name, (None, None))
+        links.append(Link(j, seg.parent, (param_index(seg.name, 0), param_index(seg.name, 1)), "".join(seg.axes),
+                          seg.rest_direction, start, end, seg.limits))
+    legs = tuple((SEGMENT_NAMES.index(f"{side} thigh"), SEGMENT_NAMES.index(f"{side} shank"))
+                 for side in ("right", "left"))
+    return Chain(tuple(links), (0, 1, 2), legs)
 
 
 @lru_cache(maxsize=8)
