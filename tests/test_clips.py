@@ -638,6 +638,8 @@ def test_random_postures_come_back_through_the_generic_path(tmp_path):
         if name == "simple":
             poses[:, [params.index(f"{s}_{p}_{a}") for s in ("right", "left") for p in ("pelvis", "shoulder")
                       for a in ("x", "z")]] = 0
+        else:  # straight knees: the thigh's twist shows in the foot only
+            poses[:50, [params.index("right_shank_y"), params.index("left_shank_y")]] = 0
         write_bvh(body, poses, 25.0, tmp_path / f"{name}.bvh")
         spec = motions.parse({"file": str(tmp_path / f"{name}.bvh"), "place": "keep",
                               "joints": {"hip_l": "left_thigh"}})

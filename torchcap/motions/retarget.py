@@ -257,7 +257,7 @@ def _frame_target(chain, link, parent, d, v, marks) -> np.ndarray:
     least = _least_rotation(r, v)  # (T, 3, 3), local
     if link.twist is None:
         return least
-    p_rest, u, weight = _twist_reference(chain, link, d, marks)
+    p_rest, u, weight, bent = _twist_reference(chain, link, d, marks)
     fallback = parent @ least @ p_rest  # where the least rotation puts the reference
     u = weight[:, None] * _unit(u - np.sum(u * d, -1, keepdims=True) * d) + (1 - weight[:, None]) * fallback
     u = _unit(u - np.sum(u * d, -1, keepdims=True) * d)
@@ -265,7 +265,7 @@ def _frame_target(chain, link, parent, d, v, marks) -> np.ndarray:
     world_basis = np.stack([d, u, np.cross(d, u)], -1)
     world = world_basis @ rest_basis.T
     if link.twist == "bend":
-        world = _hinge_plane(chain, link, world, d, marks, weight >= 1)
+        world = _hinge_plane(chain, link, world, d, marks, bent)
     return np.swapaxes(parent, -1, -2) @ world
 
 
@@ -294,34 +294,42 @@ def _hinge_child(chain, link):
     return next((c for c in chain.children(link.segment) if c.start == link.end and c.params), None)
 
 
-def _twist_reference(chain, link, d: np.ndarray, marks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A direction at rest perpendicular to the axis, ``(T, 3)`` the world direction it should take, and ``(T,)``
-    how well the clip defines that (1: fully; 0: the least rotation from the parent decides).
+def _twist_reference(chain, link, d: np.ndarray, marks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A direction at rest perpendicular to the axis, ``(T, 3)`` the world direction it should take, ``(T,)``
+    how well the clip defines that (1: fully; 0: the least rotation from the parent decides), and ``(T,)`` whether
+    the child itself bends clearly (its hinge plane is then made exact, :func:`_hinge_plane`).
 
     ``"left"``: the body's left (+y) follows the left-minus-right lines. ``"bend"``: the child's hinge axis
     follows the normal of the plane the limb bends in: the child's (elbow, knee), or where that limb is straight,
     the grandchild's about the same axis (the ankle's, whose foot also shows the thigh's twist)."""
     if link.twist == "left":
         lines = [_unit(marks[a] - marks[b]) for a, b in link.pairs if a in marks and b in marks]
+        none = np.zeros(len(d), dtype=bool)
         if not lines:
-            return np.array([0.0, 1.0, 0.0]), np.zeros_like(d), np.zeros(len(d))
-        return np.array([0.0, 1.0, 0.0]), np.sum(lines, axis=0) / len(lines), np.ones(len(d))
+            return np.array([0.0, 1.0, 0.0]), np.zeros_like(d), np.zeros(len(d)), none
+        return np.array([0.0, 1.0, 0.0]), np.sum(lines, axis=0) / len(lines), np.ones(len(d)), none
     child = _hinge_child(chain, link)
     if child is None:
-        return _perpendicular(np.asarray(link.rest)), np.zeros_like(d), np.zeros(len(d))
+        return _perpendicular(np.asarray(link.rest)), np.zeros_like(d), np.zeros(len(d)), np.zeros(len(d), bool)
     hinge = _AXES[child.axes[0]]
     r = np.asarray(link.rest)
     p_rest = _unit(hinge - (hinge @ r) * r)
-    normal, weight = np.zeros_like(d), np.zeros(len(d))
+    planes, strengths = [], []  # per hinge down the limb: its axis as the limb shows it, and how clearly
     upper, lower = link, child
     while lower is not None and lower.axes[:1] == child.axes[:1] and lower.end in marks:
         plane = np.cross(_unit(marks[upper.end] - marks[upper.start]), _unit(marks[lower.end] - marks[lower.start]))
-        sense = _bend_sense(upper, lower)
-        found = np.clip(np.linalg.norm(plane, axis=-1) / STRAIGHT_SINE, 0, 1) * (1 - weight)
-        normal += found[:, None] * sense * _unit(plane)
-        weight += found
+        planes.append(_bend_sense(upper, lower) * _unit(plane))
+        strengths.append(np.clip(np.linalg.norm(plane, axis=-1) / STRAIGHT_SINE, 0, 1))
         upper, lower = lower, _hinge_child(chain, lower)
-    return p_rest, normal, weight
+    normal, weight = np.zeros_like(d), np.zeros(len(d))
+    for plane, strength in zip(planes, strengths):
+        if len(planes) > 1:  # a knee a little overstretched shows its axis reversed; the foot, across, does not
+            plane = np.where(np.sum(plane * planes[-1], -1, keepdims=True) < 0, -plane, plane)
+        found = strength * (1 - weight)
+        normal += found[:, None] * plane
+        weight += found
+    bent = strengths[0] >= 1 if strengths else np.zeros(len(d), dtype=bool)
+    return p_rest, normal, weight, bent
 
 
 def _bend_sense(upper, lower) -> float:
