@@ -46,7 +46,7 @@ PARALLEL := table4-7 conditions
 PLANS := plan3 plan4 plan3-check
 CHECKED := plan3-check
 # sweeps of clips that are not in the repository (docs/motions.md says where to get them): run when downloaded
-CLIPS := clip-walk:clips/cmu/07_01.amc
+CLIPS := clip-walk:clips/cmu/07_01.amc clip-walk-mesh:clips/cmu/07_01.amc
 reports: $(STAMP)
 	@for name in $(REPORTS); do \
 		flags=""; case " $(PARALLEL) " in *" $$name "*) flags="--workers 2";; esac; \

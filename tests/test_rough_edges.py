@@ -73,6 +73,7 @@ def _command(command, out, walk_dir, tmp_path):
     return {"render": ["render", "--motion", "walk", "--rig", "P1", "--frames", "0:1", "--out", out],
             "mesh": ["mesh", "--motion", "walk", "--out", out],
             "export": ["export", "--motion", "walk", "--out", out],
+            "rig-info": ["rig-info", walk_dir / "calibration.toml", "--plot", out],
             "carve": ["carve", *layout, "--frames", "0:1", "--out", out],
             "capture": ["capture", *layout, "--frames", "0:1", "--heading", 0, "--out", out],
             "bench": ["bench", "render", "--repeats", 1, "--out", out],
@@ -82,7 +83,8 @@ def _command(command, out, walk_dir, tmp_path):
             "view": ["view", walk_dir, "--frames", "0:1", "--out", out]}[command]
 
 
-FILE_SUFFIX = {"mesh": ".glb", "export": ".bvh", "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
+FILE_SUFFIX = {"mesh": ".glb", "export": ".bvh", "rig-info": ".png",
+               "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
 CASES = ([(c, case) for c in FILE_SUFFIX for case in ("unwritable", "missing folder", "suffix")]
          + [(c, case) for c in ("render", "sweep", "demo", "plan")
             for case in ("unwritable", "under a file", "a file")])

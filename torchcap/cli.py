@@ -123,6 +123,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from torchcap.bodies import make
     from torchcap.cameras import presets as rig_presets
     from torchcap.cameras.calibration import write_calibration
+    from torchcap.cameras.coverage import edge_warnings, touching_edge
     from torchcap.io import frame_name, write_mask, write_poses
     from torchcap.outputs import output_folder
     from torchcap.progress import bar
@@ -147,7 +148,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         (out / "masks" / name).mkdir(exist_ok=True)
     start = time.perf_counter()
     seconds = 0.0
-    pixels = []
+    pixels, edges = [], []
     missing = 0
     with bar(len(frame_ids), "render", not args.quiet) as shown:
         for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
@@ -164,6 +165,7 @@ def cmd_render(args: argparse.Namespace) -> int:
                     w, h = (int(s) for s in rigs[i + k].sizes[c])
                     write_mask(sil[k, c, :h, :w], out / "masks" / name / f"{frame_name(frame_ids[i + k])}.png")
             pixels.append(sil.sum((2, 3)).to(torch.float64))
+            edges.append(touching_edge(sil, rigs[i].sizes) & ~seen.missing)
             shown.update(sil.shape[0])
     total = time.perf_counter() - start
     volume = body.true_volume(poses)
@@ -173,7 +175,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
-    for line in _clip_summary(args, body):
+    for line in _clip_summary(args, body) + edge_warnings(rigs[0].names, torch.cat(edges)):
         print(line)
     if not condition.is_ideal:
         changed = ", ".join(f"{k} {v:g}" for k, v in condition.to_dict().items() if v and k != "seed")
@@ -408,8 +410,11 @@ def _add_carve(p) -> None:
 def cmd_capture(args: argparse.Namespace) -> int:
     import math
 
+    import torch
+
     from torchcap.bodies import make, parameter_names
     from torchcap.cameras import RigBatch
+    from torchcap.cameras.coverage import edge_warnings, touching_edge
     from torchcap.carving.carve import carve
     from torchcap.fitting import FitConfig, capture, make_targets, objective
     from torchcap.io import read_masks
@@ -423,9 +428,12 @@ def cmd_capture(args: argparse.Namespace) -> int:
     grid, rig0, found, frames, rigs = _read_layout(args)
     body = make(args.body)
 
+    edges = []
+
     def targets():
         for frame, rig in zip(frames, rigs):
             masks, _ = read_masks(found, rig0, [frame])
+            edges.append(touching_edge(masks, rig.sizes))
             batch = RigBatch.stack([rig], found.missing(rig0.names, [frame]))
             hull = carve(masks, batch, [grid])[0]
             if hull.boundary_voxels == 0:
@@ -457,6 +465,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
     print(f"captured {len(frames)} frames with objective {args.objective} at {args.voxel:g} mm: "
           f"{sum(result.fit_ms) / len(frames):.0f} ms and {its:.0f} iterations per frame, {recoveries} lost limbs "
           f"recovered; wrote {out}")
+    for line in edge_warnings(rig0.names, torch.cat(edges)):
+        print(line)
     return 0
 
 
@@ -842,6 +852,70 @@ def _add_motion_info(p) -> None:
     p.set_defaults(func=cmd_motion_info)
 
 
+def cmd_rig_info(args: argparse.Namespace) -> int:
+    """Where a rig's cameras are and look, and what all of them see (:mod:`torchcap.cameras.coverage`)."""
+    from torchcap.cameras import coverage
+    from torchcap.outputs import output_file
+
+    plot = output_file(args.plot, (".png",), "--plot") if args.plot else None
+    rig = _rig_of(args.rig)
+    if args.spacing <= 0:
+        raise TorchcapError(f"--spacing must be positive, got {args.spacing:g}")
+    region = tuple(args.region) if args.region else coverage.default_region(rig)
+    if not all(region[k] < region[k + 3] for k in range(3)):
+        raise TorchcapError(f"--region needs X0 < X1, Y0 < Y1 and Z0 < Z1, got {list(region)}")
+    points = 1.0
+    for k in range(3):
+        points *= (region[k + 3] - region[k]) / (args.spacing / 100)
+    if points > coverage.MAX_LATTICE:
+        raise TorchcapError(f"--spacing {args.spacing:g} cm makes {points:.3g} lattice points over the region; "
+                            f"at most {coverage.MAX_LATTICE:.0e}: take a coarser spacing or a smaller --region")
+    view = coverage.common_view(rig, region, args.spacing / 100)
+    if args.json:
+        meeting = coverage.axes_meeting_point(rig)
+        print(json.dumps({
+            "cameras": [{"name": n, "centre": c.tolist(), "direction": d.tolist(), "focal_px": float(rig.K[i, 0, 0]),
+                         "size": rig.sizes[i].tolist(), "fov_deg": f.tolist()}
+                        for i, (n, c, d, f) in enumerate(zip(rig.names, rig.centres, coverage.viewing_directions(rig),
+                                                             coverage.fields_of_view(rig)))],
+            "axes_meet": None if meeting is None else {"point": meeting[0].tolist(), "rms_m": meeting[1]},
+            "common_view": {"box": None if view.box is None else view.box.tolist(), "volume_m3": view.volume_m3,
+                            "floor_box": None if view.floor_box is None else view.floor_box.tolist()}}, indent=1))
+    else:
+        for line in coverage.describe(rig, view):
+            print(line)
+    if plot is not None:
+        coverage.top_view(rig, view, plot)
+        if not args.json:
+            print(f"wrote {plot}")
+    return 0
+
+
+def _rig_of(spec: str):
+    """A calibration file's rig, or a preset's (fixed presets only)."""
+    from torchcap.cameras.calibration import read_calibration
+    from torchcap.cameras.presets import MOVING, preset, preset_parts
+
+    if Path(spec).suffix.lower() == ".toml" or Path(spec).exists():
+        return read_calibration(spec)
+    parts = preset_parts(spec)
+    if any(p in MOVING for p in parts):
+        raise TorchcapError(f"{spec} follows the subject: its cameras have no fixed place to describe")
+    return preset(spec)
+
+
+def _add_rig_info(p) -> None:
+    p.add_argument("rig", help="a calibration TOML (anipose / Pose2Sim), or a fixed rig preset such as P1+top")
+    p.add_argument("--plot", metavar="FILE.png", help="also a top-view figure: cameras, where they look, the floor "
+                                                      "area every camera sees")
+    p.add_argument("--region", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="where to look for the common view, metres (default: the cameras' extent, floor to the "
+                        "highest camera)")
+    p.add_argument("--spacing", type=float, default=5.0, help="lattice spacing of the common view, cm (default: 5)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    p.set_defaults(func=cmd_rig_info)
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     """Search camera placements for a camera budget (:mod:`torchcap.planner`)."""
     from torchcap.outputs import output_folder
@@ -909,6 +983,9 @@ COMMANDS = {
                     "retargeting error, clamped joints", _add_motion_info,
                     ["torchcap motion-info clips/cmu/07_01.amc",
                      "torchcap motion-info dance.bvh --body mesh --fps 30"]),
+    "rig-info": ("where a rig's cameras are and look, the point their axes pass nearest, and the volume every "
+                 "camera sees (what can be carved)", _add_rig_info,
+                 ["torchcap rig-info walk/calibration.toml --plot rig.png", "torchcap rig-info P1+top --json"]),
     "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve,
               ["torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 20 --frames 0:1 --out hull.ply",
                "torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 35 --json"]),
