@@ -466,7 +466,6 @@ def test_bad_motion_tables(tmp_path):
     for table, message in (({"file": "a.bvh", "speed": 2}, "unknown key 'speed'"),
                            ({"file": "b.bvh"}, "no such file"),
                            ({"file": "a.bvh", "fps": 0}, "fps must be"),
-                           ({"file": "a.bvh", "place": "rig"}, "needs a calibration"),
                            ({"file": "a.bvh", "place": "left"}, "place must be one of"),
                            ({"file": "a.bvh", "label": "x/y"}, "label must be"),
                            ({"file": "a.bvh", "skeleton": "a.asf"}, "skeleton is for an .amc"),
@@ -474,6 +473,7 @@ def test_bad_motion_tables(tmp_path):
                            ({"file": "a.bvh", "frames": "x"}, "frames")):
         with pytest.raises(TorchcapError, match=message):
             motions.parse(table, tmp_path, "test")
+    assert motions.parse({"file": "a.bvh", "place": "rig"}, tmp_path).place == "rig"  # moved by each rig's sweep
 
 
 # --- sweeps and commands ---------------------------------------------------------------------------------------

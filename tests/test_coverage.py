@@ -148,3 +148,66 @@ def test_capture_warns_where_the_subject_leaves_a_view(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "warning: the silhouette reaches the edge of camera P1_2's image in 1 of 2 frames" in out
     assert "P1_0's" not in out
+
+
+# --- motions placed where a rig looks (place = "rig") -----------------------------------------------------------
+
+
+@pytest.fixture
+def lab_config(tmp_path):
+    write_calibration(_lab(), tmp_path / "lab.toml")
+    return tmp_path
+
+
+def test_place_rig_config(lab_config):
+    from torchcap import bodies
+    from torchcap.errors import TorchcapError
+    from torchcap.sweep.config import parse_config
+    from torchcap.sweep.plan import plan
+
+    raw = {"motions": [{"name": "walk", "place": "rig"}, "run"], "rigs": ["lab.toml", "P1"], "voxel_mm": [50]}
+    config = parse_config(raw, base=lab_config)
+    assert config.at_rig == ("walk",) and config.settings()["placement"] == {"walk": "rig", "run": "origin"}
+    body = bodies.make("simple")
+    moved, made = config.truth(body, "walk", "lab.toml"), body.motion("walk")
+    centre = (moved[:, :2].amax(0) + moved[:, :2].amin(0)) / 2
+    assert torch.allclose(centre, torch.tensor([2.5, 1.0], dtype=torch.float64), atol=1e-12)
+    assert torch.equal(moved[:, 2:], made[:, 2:]) and torch.equal(config.truth(body, "run", "lab.toml"),
+                                                                  body.motion("run"))
+    assert config.bounds_for("walk", "lab.toml") == pytest.approx((0.5, -1.0, 0.0, 4.5, 3.0, 2.2))  # the area, moved
+    assert config.bounds_for("run", "lab.toml") == config.carve_bounds
+    tasks = plan(config)
+    assert sorted({g[0] for g in t.groups} == {"lab.toml"} or {g[0] for g in t.groups} == {"P1"}
+                  for t in tasks if t.motion == "walk") == [True, True]  # one rig per task: one truth per task
+    again = parse_config({k: v for k, v in config.to_toml().items() if k != "base"}, base=lab_config)
+    assert again.at_rig == ("walk",) and again.bounds is None
+    assert parse_config({**raw, "place": "rig"}, base=lab_config).at_rig == ("walk", "run")
+    from torchcap.motions.bvh import write_bvh
+
+    write_bvh(body, made, 25.0, lab_config / "walk.bvh")  # a clip placed likewise
+    clip = parse_config({**raw, "motions": [{"file": "walk.bvh", "place": "rig"}]}, base=lab_config)
+    moved = clip.truth(body, "walk.bvh", "lab.toml")
+    centre = (moved[:, :2].amax(0) + moved[:, :2].amin(0)) / 2
+    assert clip.at_rig == ("walk.bvh",) and torch.allclose(centre, torch.tensor([2.5, 1.0], dtype=torch.float64))
+    with pytest.raises(TorchcapError, match="follows the subject"):
+        parse_config({**raw, "rigs": ["ORT"]}, base=lab_config)
+    with pytest.raises(TorchcapError, match="key 'place'"):
+        parse_config({**raw, "place": "there"}, base=lab_config)
+
+
+def test_a_lab_looking_away_from_the_origin(lab_config):
+    """The lab of ``_lab`` looks 2.7 m from the origin: the walk made at the origin leaves its views and is lost;
+    placed where the cameras look, it is captured."""
+    from torchcap.errors import TorchcapError
+    from torchcap.sweep import run
+    from torchcap.sweep.config import parse_config
+
+    raw = {"motions": ["walk"], "rigs": ["lab.toml"], "voxel_mm": [50], "frames": "0:3",
+           "fit": {"objective": "paper"}}
+    errors = {}
+    for place in ("origin", "rig"):
+        table = run(parse_config({**raw, "place": place}, base=lab_config), lab_config / place, progress=False)
+        errors[place] = table["posture_error_mm"].mean()
+    assert errors["rig"] < 25 and errors["origin"] > 60, errors
+    with pytest.raises(TorchcapError, match="different settings.*placement.walk"):
+        run(parse_config({**raw, "place": "rig"}, base=lab_config), lab_config / "origin", progress=False)

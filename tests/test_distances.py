@@ -168,6 +168,8 @@ def test_to_local_rows_equals_padded_to_local():
     seg = torch.randint(0, 14, (150,), generator=gen)
     one = to_local_rows(pts.reshape(-1, 3), rows, sk, seg)
     assert torch.allclose(one, full.reshape(150, 14, 3)[torch.arange(150), seg], atol=1e-12)
+    # no point at all (a hull the cameras do not see): an empty (0, J, 3), not an error
+    assert to_local_padded(homog, keep[:0], sk).shape == (0, 14, 3)
 
 
 @pytest.mark.parametrize("seed", range(4))

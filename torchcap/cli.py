@@ -763,9 +763,9 @@ def _add_clip_options(p) -> None:
     group.add_argument("--skeleton", metavar="FILE.asf",
                        help="the skeleton of an .amc (default: <folder>/<prefix>.asf, prefix the name before the "
                             "first '_', or the only .asf)")
-    group.add_argument("--place", choices=PLACES, help="centre: the path centred over the origin, feet on the floor "
-                                                       "(default); keep: as recorded (the default for a BVH "
-                                                       "torchcap wrote)")
+    group.add_argument("--place", choices=[p for p in PLACES if p != "rig"],
+                       help="centre: the path centred over the origin, feet on the floor (default); keep: as "
+                            "recorded (the default for a BVH torchcap wrote)")
     group.add_argument("--joints", metavar="FILE.toml", help="landmark = \"joint name\" lines for a skeleton whose "
                                                             "names no built-in table knows (docs/motions.md)")
 

@@ -96,4 +96,4 @@ def to_local_padded(homog: torch.Tensor, flat: torch.Tensor, skeleton) -> torch.
     """
     m = local_transform(skeleton)  # (B, 4, J * 3)
     out = torch.bmm(homog, m).reshape(-1, m.shape[-1])  # (B * N, J * 3)
-    return out.index_select(0, flat).reshape(flat.shape[0], -1, 3)
+    return out.index_select(0, flat).reshape(flat.shape[0], m.shape[-1] // 3, 3)  # (P, J, 3), also for P = 0

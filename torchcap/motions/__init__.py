@@ -20,7 +20,7 @@ from torchcap.errors import TorchcapError
 
 SUFFIXES = (".bvh", ".amc")
 DEFAULT_FPS = 25.0
-PLACES = ("centre", "keep")
+PLACES = ("centre", "keep", "rig")
 _KEYS = ("file", "skeleton", "fps", "frames", "place", "joints", "label")
 
 
@@ -34,7 +34,8 @@ class MotionSpec:
         fps: the rate the clip is resampled to (frames per second).
         frames: frames kept after resampling (``"a:b"``), or None for all.
         place: ``"centre"`` or ``"keep"`` (:mod:`torchcap.motions.retarget`); None: ``"centre"``, but ``"keep"``
-            for a BVH torchcap wrote for the body (its postures are already in the studio).
+            for a BVH torchcap wrote for the body (its postures are already in the studio); ``"rig"``: centred, then
+            moved under the point each rig's optical axes pass nearest (:func:`at_rig`, by the sweep).
         joints: ``(landmark, joint name)`` pairs overriding the naming scheme.
         bounds: the carving bounds ``place = "keep"`` must stay in, or None.
         digest: the file contents' hash (a changed file is another motion: sweeps do not resume into it); empty
@@ -107,15 +108,31 @@ def parse(value, base: str | Path = ".", where: str = "motion", bounds=None, mis
 
 
 def _builtin_table(table: dict, where: str) -> str:
+    """A built-in motion's table: its name (its place is the sweep's business: :func:`place_of`)."""
     extra = sorted(set(table) - {"name", "place"})
     if extra:
         raise TorchcapError(f"{where}: a built-in motion's table takes name and place, not {extra[0]!r}")
-    if table.get("place", "keep") != "keep":
-        raise TorchcapError(f"{where}: place = {table['place']!r} for a built-in motion needs a calibration's "
-                            "cameras (not supported yet); built-in motions are where they were made")
+    if table.get("place", "origin") not in ("origin", "rig"):
+        raise TorchcapError(f"{where}: a built-in motion's place is \"origin\" (where it was made) or \"rig\", got "
+                            f"{table['place']!r}")
     if not isinstance(table["name"], str):
         raise TorchcapError(f"{where}: name must be a built-in motion's name, got {table['name']!r}")
     return table["name"]
+
+
+def place_of(value) -> str | None:
+    """The ``place`` a motion's entry in a config asks for (``"rig"``, ``"origin"``, ...), or None."""
+    return value.get("place") if isinstance(value, dict) else None
+
+
+def at_rig(poses: torch.Tensor, point_xy: tuple[float, float], position_params: tuple[int, int, int]) -> torch.Tensor:
+    """``(T, P)`` postures moved as a whole so that their path (the root's, its bounding box's centre) is under
+    ``point_xy`` (m), heights unchanged."""
+    x, y, _ = position_params
+    out = poses.clone()
+    xy = out[:, [x, y]]
+    out[:, [x, y]] = xy - (xy.amax(0) + xy.amin(0)) / 2 + torch.tensor(point_xy, dtype=out.dtype)
+    return out
 
 
 def _existing(path: Path, where: str) -> Path:
@@ -157,9 +174,6 @@ def _place(table: dict, where: str) -> str | None:
     place = table.get("place")
     if place is None:
         return None
-    if place == "rig":
-        raise TorchcapError(f"{where}: place = \"rig\" needs a calibration's cameras (not supported yet); use "
-                            "\"centre\" or \"keep\"")
     if place not in PLACES:
         raise TorchcapError(f"{where}: place must be one of {', '.join(PLACES)}, got {place!r}")
     return place
@@ -217,7 +231,8 @@ def retargeted(body, spec: MotionSpec):
     from torchcap.motions.retarget import retarget
 
     clip = read_clip(spec).resampled(spec.fps)
-    result = retarget(body, clip, dict(spec.joints) or None, spec.place, parse_frames(spec.frames), spec.bounds)
+    place = "centre" if spec.place == "rig" else spec.place  # a rig's placement moves the centred clip (at_rig)
+    result = retarget(body, clip, dict(spec.joints) or None, place, parse_frames(spec.frames), spec.bounds)
     result.poses.requires_grad_(False)
     return result
 
@@ -237,5 +252,5 @@ def describe(clip, result, spec, body=None) -> list[str]:
     return lines(clip, result, spec, body)
 
 
-__all__ = ["describe", "MotionSpec", "Motion", "SUFFIXES", "DEFAULT_FPS", "is_file", "label", "parse", "read_clip",
-           "load", "retargeted", "poses"]
+__all__ = ["describe", "at_rig", "place_of", "MotionSpec", "Motion", "SUFFIXES", "DEFAULT_FPS", "is_file", "label",
+           "parse", "read_clip", "load", "retargeted", "poses"]

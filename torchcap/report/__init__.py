@@ -22,7 +22,6 @@ from torchcap import bodies
 from torchcap.bodies import segment_names
 from torchcap.errors import TorchcapError
 from torchcap.fitting.config import FitConfig
-from torchcap.motions import poses as motion_poses
 from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
 from torchcap.report.summary import error_column, summary_table, whole_motion
 from torchcap.sweep.config import SweepConfig
@@ -160,7 +159,8 @@ def write_report(out: str | Path, views: bool = True) -> Path:
             lines += _curves_section(out, plt, motion, objective, group, body.error_column)
             lines += _parts_section(out, plt, motion, objective, group, body_name)
             if motion not in gone:
-                lines += _overlay_section(out, plt, motion, objective, group, body, parsed.motion(motion))
+                lines += _overlay_section(out, plt, motion, objective, group, body,
+                                          lambda rig, m=motion: parsed.truth(body, m, rig).numpy())
             lines += _views_links(group, objective, rows)
     lines += conditions_section(out, plt, everything, sets, body.error_column)
     lines += _objectives_section(wide, body.error_column)
@@ -392,8 +392,9 @@ def _draw(ax, starts, ends, radii, color, view):
                                      capstyle="round"))
 
 
-def _overlay_section(out, plt, motion, objective, group, body, source):
-    truth = motion_poses(body, source).numpy()
+def _overlay_section(out, plt, motion, objective, group, body, truth_in):
+    """Best and worst frames of each row, true and recovered; ``truth_in(rig)`` ``(T, P)`` the motion's true
+    postures in a rig's rows."""
     err = body.error_column
     configs = _configs(group)
     name = f"overlay-{motion}-{objective}.png"
@@ -401,6 +402,7 @@ def _overlay_section(out, plt, motion, objective, group, body, source):
     params = body.parameter_names()
     for row, (c, g) in enumerate(group.groupby(CONFIG, sort=False)):
         g = g.reset_index(drop=True)
+        truth = truth_in(c[0])
         picks = [("best", int(g[err].idxmin())), ("worst", int(g[err].idxmax()))]
         for k, (which, i) in enumerate(picks):
             frame = int(g.loc[i, "frame"])

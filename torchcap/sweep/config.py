@@ -13,6 +13,8 @@ Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
     image_size = [512, 512]           # width, height of the presets' cameras
     frames = "0:42"                   # a frame range of every motion (default: all frames)
     components = "connected"          # fit each hull's largest component, as the paper's tracker (or "all")
+    place = "origin"                  # or "rig": every motion's path under the point each rig's optical axes pass
+                                      # nearest (per motion: { name = "walk", place = "rig" }; torchcap rig-info)
 
     conditions = ["ideal", "noisy"]   # real-world condition sets, one more axis ("ideal" built in, the default)
 
@@ -79,6 +81,8 @@ class SweepConfig:
     """The ``[condition.NAME]`` definitions (``ideal`` is built in)."""
     motion_files: tuple[tuple[str, MotionSpec], ...] = ()
     """``(label, spec)`` of each motion read from a file."""
+    at_rig: tuple[str, ...] = ()
+    """The motions placed under each rig's optical axes (``place = "rig"``): their rows are one rig per task."""
     title: str = ""
     notes: str = ""
     base: str = "."
@@ -87,6 +91,29 @@ class SweepConfig:
     def motion(self, name: str) -> Motion:
         """The motion called ``name`` in results: a built-in name, or a file's :class:`MotionSpec`."""
         return dict(self.motion_files).get(name, name)
+
+    def truth(self, body, name: str, rig: str):
+        """``(T, P)`` the true postures of motion ``name`` in rig ``rig``'s rows: where it was made, or with
+        ``place = "rig"`` its path moved under the point the rig's optical axes pass nearest."""
+        from torchcap.motions import at_rig, poses
+
+        out = poses(body, self.motion(name))
+        if name in self.at_rig:
+            out = at_rig(out, self.rig_point(rig), body.chain.position_params)
+        return out
+
+    def bounds_for(self, name: str, rig: str) -> tuple[float, ...]:
+        """The carving bounds of motion ``name`` in rig ``rig``: the config's, else the active area, moved with a
+        motion placed under the rig."""
+        if self.bounds is not None or name not in self.at_rig:
+            return self.carve_bounds
+        x, y = self.rig_point(rig)
+        b = self.carve_bounds
+        return (b[0] + x, b[1] + y, b[2], b[3] + x, b[4] + y, b[5])
+
+    def rig_point(self, rig: str) -> tuple[float, float]:
+        """``(x, y)`` of the point a fixed rig's optical axes pass nearest (:mod:`torchcap.cameras.coverage`)."""
+        return _rig_point(rig, self.base, self.image_size)
 
     def condition(self, name: str) -> Condition:
         """The condition set named ``name``."""
@@ -113,6 +140,8 @@ class SweepConfig:
             settings["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
         if self.motion_files:  # a clip's file and how it is brought in (absent: the settings of older sweeps)
             settings["motion_files"] = {name: spec.settings() for name, spec in self.motion_files}
+        if self.at_rig:  # where each motion is (absent: every one where it was made)
+            settings["placement"] = {m: "rig" if m in self.at_rig else "origin" for m in self.motions}
         return settings
 
     def motion_settings(self, name: str) -> dict:
@@ -120,18 +149,24 @@ class SweepConfig:
         clip added to the list leaves the other motions' rows, and their files' names, as they were)."""
         settings = self.settings()
         files = settings.pop("motion_files", {})
+        settings.pop("placement", None)
         if name in files:
             settings["motion_file"] = files[name]
+        if name in self.at_rig:
+            settings["placement"] = "rig"
         return settings
 
     def to_toml(self) -> dict:
         files = dict(self.motion_files)
-        motions = [motion_table(files[m]) if m in files else m for m in self.motions]
+        motions = [motion_table(files[m]) if m in files else ({"name": m, "place": "rig"} if m in self.at_rig else m)
+                   for m in self.motions]
         out = {"title": self.title, "body": self.body, "motions": motions, "rigs": list(self.rigs),
-               "voxel_mm": list(self.voxel_mm), "bounds": list(self.carve_bounds), "image_size": list(self.image_size),
+               "voxel_mm": list(self.voxel_mm), "image_size": list(self.image_size),
                "components": self.components, "fit": {"objective": list(self.objectives), **self.fit},
                "run": {"rows_per_task": self.rows_per_task, **({"export": list(self.export)} if self.export else {})},
                "notes": self.notes, "base": self.base}
+        if self.bounds is not None:  # unset, they are the active area, moved with a motion placed under a rig
+            out["bounds"] = list(self.bounds)
         if self.frames is not None:
             out["frames"] = self.frames
         if self.conditions != ("ideal",):
@@ -150,6 +185,42 @@ def _export_formats(run: dict, where: str) -> tuple[str, ...]:
     if not isinstance(formats, list) or not all(isinstance(f, str) and f.lower().lstrip(".") in known for f in formats):
         _fail(where, "run.export", f"must list formats among {', '.join(known)}, got {formats!r}")
     return tuple(dict.fromkeys(f.lower().lstrip(".") for f in formats))
+
+
+def _rig_point(rig: str, base, image_size) -> tuple[float, float]:
+    from torchcap.cameras.coverage import axes_meeting_point
+    from torchcap.cameras.presets import MOVING, preset, preset_parts
+    from torchcap.io import first_rig
+
+    if _is_path(rig):
+        cameras = first_rig(_rig_path(rig, Path(base)))
+    elif any(part in MOVING for part in preset_parts(rig)):
+        raise TorchcapError(f"rig {rig} follows the subject: a motion cannot be placed under its cameras")
+    else:
+        cameras = preset(rig, tuple(image_size))
+    meeting = axes_meeting_point(cameras)
+    if meeting is None:
+        raise TorchcapError(f"rig {rig}: its optical axes do not meet (one camera, or parallel axes); a motion cannot "
+                            "be placed where they look")
+    return float(meeting[0][0]), float(meeting[0][1])
+
+
+def _at_rig(raw: dict, motions: tuple[str, ...], rigs: tuple[str, ...], base, image_size, where: str):
+    """The motions placed under each rig (``place``, for all, or a motion table's own) after checking that every
+    rig has a point to place them at."""
+    from torchcap.motions import place_of
+
+    every = raw.get("place", "origin")
+    if every not in ("origin", "rig"):
+        _fail(where, "place", f"must be \"origin\" or \"rig\", got {every!r}")
+    items = raw["motions"] if isinstance(raw["motions"], list) else [raw["motions"]]
+    placed = tuple(m for m, item in zip(motions, items) if every == "rig" or place_of(item) == "rig")
+    for rig in rigs if placed else ():
+        try:
+            _rig_point(rig, base, image_size)
+        except TorchcapError as err:
+            _fail(where, "place", str(err))
+    return placed
 
 
 def motion_table(spec: MotionSpec) -> dict:
@@ -236,7 +307,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
     """Validate a config given as a dict (the parsed TOML); ``missing_clips``: a clip that is not there is let
     through (a stored sweep's, for its report)."""
     known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
-             "conditions", "condition", "fit", "run"}
+             "conditions", "condition", "fit", "run", "place"}
     for key in raw:
         if key not in known:
             raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
@@ -307,6 +378,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
                          fit=fit, rows_per_task=rows, conditions=tuple(sets),
                          condition_sets=tuple((n, c) for n, c in sets.items() if n != "ideal"),
                          motion_files=tuple(files.items()), export=export,
+                         at_rig=_at_rig(raw, motions, rigs, base, size, where),
                          title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config

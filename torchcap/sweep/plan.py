@@ -49,10 +49,19 @@ def plan(config: SweepConfig, done: set | None = None) -> list[Task]:
             if groups:
                 pending.setdefault(groups, []).append(objective)
         for groups, objectives in pending.items():
-            size = config.rows_per_task or len(groups)
-            for i in range(0, len(groups), size):
-                tasks.append(Task(motion, groups[i:i + size], tuple(objectives)))
+            for part in _per_rig(groups) if motion in config.at_rig else [groups]:  # one truth per task
+                size = config.rows_per_task or len(part)
+                for i in range(0, len(part), size):
+                    tasks.append(Task(motion, part[i:i + size], tuple(objectives)))
     return tasks
+
+
+def _per_rig(groups: tuple) -> list[tuple]:
+    """``groups`` split by rig, in order: a motion placed under each rig has another truth in every rig."""
+    by_rig: dict[str, list] = {}
+    for group in groups:
+        by_rig.setdefault(group[0], []).append(group)
+    return [tuple(g) for g in by_rig.values()]
 
 
 @dataclass(frozen=True)

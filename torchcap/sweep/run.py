@@ -14,7 +14,6 @@ import torch
 
 from torchcap.cameras import RigBatch
 from torchcap.errors import TorchcapError
-from torchcap.motions import poses as motion_poses
 from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, load_config
 from torchcap.sweep.plan import Task, Unit, frame_count, plan, units_of
 from torchcap.sweep.store import RESULT_COLUMNS, Store, _ordered
@@ -110,7 +109,7 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
     from torchcap.bodies import make
 
     body = make(config.body) if body is None else body
-    all_poses = motion_poses(body, config.motion(task.motion))
+    all_poses = config.truth(body, task.motion, task.studios[0][0])  # one rig per task when placed at the rig
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
     studios = task.studios
@@ -191,7 +190,7 @@ def _carve_groups(config: SweepConfig, task: Task, prepared: Prepared):
     n_frames = prepared.masks.shape[0]
     hulls, carve_ms = {}, {}
     for spec, voxel, name in task.groups:
-        grid = VoxelGrid.from_bounds(config.carve_bounds, voxel / 1000.0)
+        grid = VoxelGrid.from_bounds(config.bounds_for(task.motion, spec), voxel / 1000.0)
         s = prepared.studios.index((spec, name))
         cameras = len(prepared.rigs[(spec, name)][0])
         t0 = time.perf_counter()

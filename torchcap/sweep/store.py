@@ -131,6 +131,12 @@ class Store:
             clips_before, clips_now = before.pop("motion_files", {}), now.pop("motion_files", {})
             changed = [f"motion_files.{m}" for m in sorted(set(clips_before) & set(clips_now))
                        if clips_before[m] != clips_now[m]]  # a clip may be added; one already run may not change
+            # a motion may be added where it likes; one already run may not move (a side that records no
+            # placement had every motion where it was made)
+            placed_before, placed_now = before.pop("placement", {}), now.pop("placement", {})
+            changed += [f"placement.{m}" for m in sorted(set(placed_before) | set(placed_now))
+                        if (m in placed_before or not placed_before) and (m in placed_now or not placed_now)
+                        and placed_before.get(m, "origin") != placed_now.get(m, "origin")]
             if before != now or changed:
                 keys = sorted(k for k in set(before) | set(now) if before.get(k) != now.get(k)) + changed
                 raise TorchcapError(f"{self.out} holds a sweep with different settings ({', '.join(keys)}); "

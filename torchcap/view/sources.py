@@ -85,13 +85,12 @@ def _render_needed(body, config, need: dict) -> dict:
     condition draws depend on its number only. In ideal conditions a rig whose cameras all belong to a larger one
     (P1 inside P1+top) takes its silhouettes from it, as the sweep did."""
     from torchcap import conditions
-    from torchcap.motions import poses as motion_poses
     from torchcap.sweep.config import _frame_ids
     from torchcap.sweep.run import _camera_subset, _rigs_for
 
     full, ids = {}, {}
     for motion, spec, _ in need:
-        all_poses = motion_poses(body, config.motion(motion))
+        all_poses = config.truth(body, motion, spec)
         ids[motion] = _frame_ids(config.frames, all_poses.shape[0])
         full[(motion, spec)] = _rigs_for(config, spec, all_poses[ids[motion]], ids[motion])  # moving rigs: the path
     frames = {key: set(f) for key, f in need.items()}
@@ -112,7 +111,7 @@ def _render_needed(body, config, need: dict) -> dict:
         motion, spec, name = key
         order = sorted(frames[key])
         rigs = [full[(motion, spec)][ids[motion].index(f)] for f in order]
-        poses = motion_poses(body, config.motion(motion))
+        poses = config.truth(body, motion, spec)
         condition = config.condition(name)
         masks = conditions.render(body, poses, order, rigs, condition, spec)
         out = conditions.apply(masks, rigs, condition, spec, motion, order)
@@ -143,7 +142,8 @@ def sweep_sequences(config, wide: pd.DataFrame, requests: list[tuple]) -> list[S
     for (motion, spec, name, voxel), by_frame in hulls.items():
         order = sorted(by_frame)
         at = seen[(motion, spec, name)]
-        carved = _carve(torch.stack([at[f][2] for f in order]), [at[f][1] for f in order], config.carve_bounds,
+        carved = _carve(torch.stack([at[f][2] for f in order]), [at[f][1] for f in order],
+                        config.bounds_for(motion, spec),
                         float(voxel), torch.stack([at[f][3] for f in order]))
         by_frame.update(zip(order, carved))
     sequences = []
