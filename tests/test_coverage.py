@@ -211,3 +211,23 @@ def test_a_lab_looking_away_from_the_origin(lab_config):
     assert errors["rig"] < 25 and errors["origin"] > 60, errors
     with pytest.raises(TorchcapError, match="different settings.*placement.walk"):
         run(parse_config({**raw, "place": "rig"}, base=lab_config), lab_config / "origin", progress=False)
+
+
+def test_sweeps_say_where_the_subject_leaves_a_view(lab_config):
+    """The lab's walk made at the origin leaves two cameras' views: the results count the cameras per frame, the
+    report and the command say so; placed at the rig, nothing is said."""
+    from torchcap.report import write_report
+    from torchcap.report.summary import edge_notes
+    from torchcap.sweep import run
+    from torchcap.sweep.config import parse_config
+
+    raw = {"motions": ["walk"], "rigs": ["lab.toml"], "voxel_mm": [80], "frames": "0:2",
+           "fit": {"objective": "paper", "max_iterations": 10}}
+    away = run(parse_config(raw, base=lab_config), lab_config / "away", progress=False)
+    assert (away["edge_cameras"] > 0).all()
+    notes = edge_notes(away)
+    assert len(notes) == 1 and notes[0].startswith("walk, lab.toml: silhouettes reach an image's edge in 2 of 2")
+    assert "## Subjects leaving the views" in write_report(lab_config / "away", views=False).read_text()
+    placed = run(parse_config({**raw, "place": "rig"}, base=lab_config), progress=False)
+    assert (placed["edge_cameras"] == 0).all() and edge_notes(placed) == []
+    assert edge_notes(away.drop(columns="edge_cameras")) == []  # an older sweep's results: nothing to say

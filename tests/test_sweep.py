@@ -365,6 +365,7 @@ def test_joint_batches_give_each_motion_its_own_numbers(tmp_path, body):
     prepared = [prepare_task(config, t) for t in tasks]
     run_ = prepared[2]  # the run: 2 frames
     run_.masks, run_.poses, run_.volumes, run_.frame_ids = run_.masks[:2], run_.poses[:2], run_.volumes[:2], [0, 1]
+    run_.missing = run_.missing[:2]
     run_.hulls, run_.fit_hulls = ({g: hs[:2] for g, hs in d.items()} for d in (run_.hulls, run_.fit_hulls))
     for unit in units_of(config, tasks):
         assert len(unit.tasks) == 3

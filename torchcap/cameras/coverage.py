@@ -59,9 +59,10 @@ def seen_by(rig: Rig, points: torch.Tensor, margin_px: float = 0.0) -> torch.Ten
 
 
 def touching_edge(masks: torch.Tensor, sizes: torch.Tensor) -> torch.Tensor:
-    """``(T, C)`` booleans: the silhouette ``masks`` ``(T, C, H, W)`` reaches the border of its camera's own image
-    (``sizes`` ``(C, 2)``, width and height): part of the subject may be outside the view, and carving cuts it."""
-    out = torch.zeros(masks.shape[:2], dtype=torch.bool)
+    """``(T, C)`` booleans: the silhouette ``masks`` ``(T, C', H, W)`` (``C' >= C``: padded cameras are left out)
+    reaches the border of its camera's own image (``sizes`` ``(C, 2)``, width and height): part of the subject may
+    be outside the view, and carving cuts it."""
+    out = torch.zeros(masks.shape[0], len(sizes), dtype=torch.bool)
     for c, (w, h) in enumerate(sizes.tolist()):
         m = masks[:, c, :h, :w]
         out[:, c] = m[:, 0].any(-1) | m[:, -1].any(-1) | m[:, :, 0].any(-1) | m[:, :, -1].any(-1)

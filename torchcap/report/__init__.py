@@ -23,7 +23,7 @@ from torchcap.bodies import segment_names
 from torchcap.errors import TorchcapError
 from torchcap.fitting.config import FitConfig
 from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
-from torchcap.report.summary import error_column, summary_table, whole_motion
+from torchcap.report.summary import edge_notes, error_column, summary_table, whole_motion
 from torchcap.sweep.config import SweepConfig
 from torchcap.sweep.store import with_condition
 
@@ -163,6 +163,9 @@ def write_report(out: str | Path, views: bool = True) -> Path:
                                           lambda rig, m=motion: parsed.truth(body, m, rig).numpy())
             lines += _views_links(group, objective, rows)
     lines += conditions_section(out, plt, everything, sets, body.error_column)
+    edges = edge_notes(everything)
+    if edges:
+        lines += ["## Subjects leaving the views", ""] + [f"- {line}" for line in edges] + [""]
     lines += _objectives_section(wide, body.error_column)
     lines += _times_section(wide)
     lines += ["## Against the paper", ""]
@@ -327,7 +330,7 @@ def _curves(plt, group, column, ylabel, title, path, log=False):
         ax.set_title(f"{voxel:g} mm voxels")
         ax.set_xlabel("frame")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        if log:
+        if log and (part[column] > 0).any():  # a row of no hull points has D = 0: no log scale to draw
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel(ylabel)

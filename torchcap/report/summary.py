@@ -16,6 +16,26 @@ def error_column(body: str) -> str:
     return bodies.make(body).error_column
 
 
+def edge_notes(table: pd.DataFrame) -> list[str]:
+    """One line per (motion, rig, condition) whose silhouettes reach an image's edge in some frame (results'
+    ``edge_cameras``; none for sweeps older than the column): the subject leaves those views there."""
+    if "edge_cameras" not in table.columns:
+        return []
+    from torchcap.sweep.store import with_condition
+
+    lines = []
+    frames = with_condition(table).drop_duplicates(["motion", "rig", "condition", "frame"])
+    for (motion, rig, condition), g in frames.groupby(["motion", "rig", "condition"], sort=False):
+        touching = g[g["edge_cameras"] > 0]
+        if len(touching):
+            most = int(touching["edge_cameras"].max())
+            lines.append(f"{motion}, {rig}{'' if condition == 'ideal' else f' ({condition})'}: silhouettes reach an "
+                         f"image's edge in {len(touching)} of {len(g)} frames (up to {most} cameras at once): the "
+                         "subject leaves those views there, and carving cuts away what they do not see "
+                         "(torchcap rig-info)")
+    return lines
+
+
 def whole_motion(body: str, motion: str, frames: int) -> bool:
     """Whether ``frames`` frames are the whole of a built-in motion (the paper's figures are over whole
     sequences of its own motions; a clip from a file has none)."""

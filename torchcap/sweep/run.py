@@ -157,7 +157,17 @@ def fit_unit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoi
     body = make(config.body) if body is None else body
     fitted = _capture_unit(config, unit, body, prepared, checkpoints, progress)
     return [_rows(task, unit.objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms,
-                  p.carve_ms, f) for task, p, f in zip(unit.tasks, prepared, fitted)]
+                  p.carve_ms, f, edge_cameras(p)) for task, p, f in zip(unit.tasks, prepared, fitted)]
+
+
+def edge_cameras(prepared: Prepared) -> dict:
+    """``(rig, condition) -> (T,)`` how many cameras' silhouettes reach their image's edge at each fitted frame
+    (the subject leaves those views there: :func:`torchcap.cameras.coverage.touching_edge`)."""
+    from torchcap.cameras.coverage import touching_edge
+
+    return {studio: (touching_edge(prepared.masks[:, s], prepared.rigs[studio][0].sizes)
+                     & ~prepared.missing[:, s, :len(prepared.rigs[studio][0])]).sum(1)
+            for s, studio in enumerate(prepared.studios)}
 
 
 def _render_rigs(body, poses: torch.Tensor, rigs: dict, rig_names: list[str]):
@@ -300,7 +310,7 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
 
 
 def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms,
-          fitted) -> pd.DataFrame:
+          fitted, edges) -> pd.DataFrame:
     """The wide table of one task and objective: result columns, the part errors and the fitted parameters.
 
     The error columns are the body's (:attr:`torchcap.bodies.base.Body.error_columns`): the posture error,
@@ -322,6 +332,7 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
             "hypotheses": fitted["hypotheses"][:, b].numpy(),
             "inner_voxels": [h.inner_voxels for h in hs], "boundary_voxels": [h.boundary_voxels for h in hs],
             "hull_volume_m3": volume, "true_volume_m3": true_volume.numpy(),
+            "edge_cameras": edges[(spec, name)].numpy(),
             "render_ms": render_ms[(spec, name)], "carve_ms": carve_ms[(spec, voxel, name)],
             "fit_ms": fitted["fit_ms"],
         })

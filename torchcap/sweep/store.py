@@ -33,7 +33,7 @@ from torchcap.sweep.plan import Task, frame_count
 RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame", "volume_ratio",
                   "posture_error_mm",
                   "objective_D", "iterations", "recoveries", "hypotheses", "inner_voxels", "boundary_voxels",
-                  "hull_volume_m3", "true_volume_m3", "render_ms", "carve_ms", "fit_ms"]
+                  "hull_volume_m3", "true_volume_m3", "edge_cameras", "render_ms", "carve_ms", "fit_ms"]
 
 
 def result_columns(body: str) -> list[str]:
