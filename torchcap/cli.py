@@ -860,9 +860,10 @@ def cmd_rig_info(args: argparse.Namespace) -> int:
     """Where a rig's cameras are and look, and what all of them see (:mod:`torchcap.cameras.coverage`)."""
     from torchcap.cameras import coverage
     from torchcap.outputs import output_file
+    from torchcap.sweep.config import fixed_rig
 
     plot = output_file(args.plot, (".png",), "--plot") if args.plot else None
-    rig = _rig_of(args.rig)
+    rig = fixed_rig(args.rig)
     if args.spacing <= 0:
         raise TorchcapError(f"--spacing must be positive, got {args.spacing:g}")
     region = tuple(args.region) if args.region else coverage.default_region(rig)
@@ -893,19 +894,6 @@ def cmd_rig_info(args: argparse.Namespace) -> int:
         if not args.json:
             print(f"wrote {plot}")
     return 0
-
-
-def _rig_of(spec: str):
-    """A calibration file's rig, or a preset's (fixed presets only)."""
-    from torchcap.cameras.calibration import read_calibration
-    from torchcap.cameras.presets import MOVING, preset, preset_parts
-
-    if Path(spec).suffix.lower() == ".toml" or Path(spec).exists():
-        return read_calibration(spec)
-    parts = preset_parts(spec)
-    if any(p in MOVING for p in parts):
-        raise TorchcapError(f"{spec} follows the subject: its cameras have no fixed place to describe")
-    return preset(spec)
 
 
 def _add_rig_info(p) -> None:

@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from torchcap.errors import TorchcapError
 from torchcap.motions import names as naming
+from torchcap.motions.bvh import own_poses
 from torchcap.motions.source import SourceClip
 
 FLOOR_CLEARANCE_M = 0.002
@@ -74,7 +75,7 @@ def retarget(body, clip: SourceClip, joints: dict[str, str] | None = None, place
     """The clip (already at its final rate) as ``body``'s postures (module docstring); ``frames`` selects frames
     first; ``place`` None is ``"centre"``, or ``"keep"`` for our own BVH; ``bounds`` ``(x0, y0, z0, x1, y1, z1)``:
     ``place = "keep"`` must stay within them."""
-    own = _own(body, clip)
+    own = own_poses(body, clip)
     if own is not None and not joints:
         poses = torch.from_numpy(own)[frames or slice(None)]
         if poses.shape[0] == 0:
@@ -86,12 +87,6 @@ def retarget(body, clip: SourceClip, joints: dict[str, str] | None = None, place
     result.place = place or ("keep" if result.exact else "centre")
     _place(body, result, result.place, bounds, clip.path)
     return result
-
-
-def _own(body, clip: SourceClip):
-    from torchcap.motions.bvh import own_poses
-
-    return own_poses(body, clip)
 
 
 def _retarget(body, clip: SourceClip, joints, frames) -> Retargeted:

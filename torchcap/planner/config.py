@@ -3,7 +3,6 @@ before any work starts."""
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,7 +12,7 @@ from torchcap.conditions.spec import IDEAL, Condition, parse_conditions
 from torchcap.errors import TorchcapError
 from torchcap.fitting import objective_names
 from torchcap.motions import Motion, MotionSpec
-from torchcap.sweep.config import _fail
+from torchcap.sweep.config import _fail, read_toml
 
 MOUNTS = ("walls", "ceiling")
 AIMS = ("free", "centre")
@@ -102,16 +101,8 @@ KNOWN = {"title", "notes", "cameras", "room", "mount", "height", "active", "imag
 
 def load_plan(path: str | Path) -> PlanConfig:
     """Read and validate a plan TOML file."""
-    path = Path(path)
-    if not path.is_file():
-        raise TorchcapError(f"plan config {path} not found")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as err:
-        raise TorchcapError(f"plan config {path} is not valid TOML: {err}") from None
-    except UnicodeDecodeError:
-        raise TorchcapError(f"plan config {path} is not a text file") from None
-    return parse_plan(raw, base=path.resolve().parent, where=str(path))
+    raw = read_toml(path, "plan config")
+    return parse_plan(raw, base=Path(path).resolve().parent, where=str(path))
 
 
 def _number(v) -> bool:

@@ -187,18 +187,23 @@ def _export_formats(run: dict, where: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(f.lower().lstrip(".") for f in formats))
 
 
-def _rig_point(rig: str, base, image_size) -> tuple[float, float]:
-    from torchcap.cameras.coverage import axes_meeting_point
+def fixed_rig(rig: str, base=".", image_size=(512, 512)):
+    """The cameras of a calibration path (relative to ``base``) or of a fixed preset; a rig that follows the
+    subject (ORT) has no fixed place and is refused."""
     from torchcap.cameras.presets import MOVING, preset, preset_parts
     from torchcap.io import first_rig
 
     if _is_path(rig):
-        cameras = first_rig(_rig_path(rig, Path(base)))
-    elif any(part in MOVING for part in preset_parts(rig)):
-        raise TorchcapError(f"rig {rig} follows the subject: a motion cannot be placed under its cameras")
-    else:
-        cameras = preset(rig, tuple(image_size))
-    meeting = axes_meeting_point(cameras)
+        return first_rig(_rig_path(rig, Path(base)))
+    if any(part in MOVING for part in preset_parts(rig)):
+        raise TorchcapError(f"rig {rig} follows the subject: its cameras have no fixed place")
+    return preset(rig, tuple(image_size))
+
+
+def _rig_point(rig: str, base, image_size) -> tuple[float, float]:
+    from torchcap.cameras.coverage import axes_meeting_point
+
+    meeting = axes_meeting_point(fixed_rig(rig, base, image_size))
     if meeting is None:
         raise TorchcapError(f"rig {rig}: its optical axes do not meet (one camera, or parallel axes); a motion cannot "
                             "be placed where they look")
@@ -266,18 +271,23 @@ def parse_motions(raw: dict, body: str, base, where: str, bounds, key: str = "mo
     return tuple(names), files
 
 
-def load_config(path: str | Path) -> SweepConfig:
-    """Read and validate a sweep TOML file; every problem names the key."""
+def read_toml(path: str | Path, kind: str) -> dict:
+    """A config file's table; a missing, non-TOML or non-text file is refused, naming ``kind`` ("sweep config")."""
     path = Path(path)
     if not path.is_file():
-        raise TorchcapError(f"sweep config {path} not found")
+        raise TorchcapError(f"{kind} {path} not found")
     try:
-        raw = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
-        raise TorchcapError(f"sweep config {path} is not valid TOML: {err}") from None
+        raise TorchcapError(f"{kind} {path} is not valid TOML: {err}") from None
     except UnicodeDecodeError:
-        raise TorchcapError(f"sweep config {path} is not a text file") from None
-    return parse_config(raw, base=path.resolve().parent, where=str(path))
+        raise TorchcapError(f"{kind} {path} is not a text file") from None
+
+
+def load_config(path: str | Path) -> SweepConfig:
+    """Read and validate a sweep TOML file; every problem names the key."""
+    raw = read_toml(path, "sweep config")
+    return parse_config(raw, base=Path(path).resolve().parent, where=str(path))
 
 
 def _fail(where: str, key: str, message: str):
