@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench reports clean browser
+.PHONY: demo test test-slow lint bench reports real-path clean browser
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -64,6 +64,11 @@ reports: $(STAMP)
 			$(BIN)/torchcap sweep sweeps/$$name.toml --out reports/$$name --quiet --workers 2 || exit 1; \
 		else echo "reports/$$name kept: $$clip is not downloaded (docs/motions.md)"; fi; \
 	done
+	$(MAKE) real-path
+
+# render --images, calibrate, masks, capture on the walk, against the ideal path (docs/real-cameras.md)
+real-path: $(STAMP)
+	rm -rf reports/real-path && $(BIN)/python -m torchcap.report.real_path reports/real-path
 
 clean:
 	rm -rf $(VENV) torchcap-demo

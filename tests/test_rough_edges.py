@@ -80,13 +80,15 @@ def _command(command, out, walk_dir, tmp_path):
             "sweep": ["sweep", config, "--out", out],
             "plan": ["plan", plan, "--out", out],
             "demo": ["demo", "--frames", "0:1", "--out", out],
-            "view": ["view", walk_dir, "--frames", "0:1", "--out", out]}[command]
+            "view": ["view", walk_dir, "--frames", "0:1", "--out", out],
+            "calibrate": ["calibrate", "--points", "w.csv", "--pixels", "p", "--size", 8, 8, "--out", out],
+            "masks": ["masks", "--images", "i", "--background", "b", "--out", out]}[command]
 
 
 FILE_SUFFIX = {"mesh": ".glb", "export": ".bvh", "rig-info": ".png",
-               "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html"}
+               "carve": ".ply", "capture": ".csv", "bench": ".md", "view": ".html", "calibrate": ".toml"}
 CASES = ([(c, case) for c in FILE_SUFFIX for case in ("unwritable", "missing folder", "suffix")]
-         + [(c, case) for c in ("render", "sweep", "demo", "plan")
+         + [(c, case) for c in ("render", "sweep", "demo", "plan", "masks")
             for case in ("unwritable", "under a file", "a file")])
 
 

@@ -379,6 +379,40 @@ def bench_motions(repeats: int = 5, frames: int = 2000) -> str:
     return "\n".join(lines + [f"| {what} | {ms:.0f} |" for what, ms in rows])
 
 
+def bench_masks(repeats: int = 3, frames: int = 24) -> str:
+    """``torchcap masks`` on the virtual studio's pictures (walk, P1+top, 512 x 512 PNG, ``frames`` frames of 5
+    cameras): images per second in the process (reading, segmenting, writing), and of the command from the medians
+    of 1 and ``frames`` frames (start-up excluded), the two alternated in the same run, with the start-up left
+    over."""
+    import tempfile
+
+    from torchcap.imaging.masks import run_masks
+    from torchcap.imaging.segment import Segmentation
+
+    with tempfile.TemporaryDirectory() as tmp:
+        shoot = Path(tmp) / "shoot"
+        _command_seconds(["render", "--motion", "walk", "--rig", "P1+top", "--images", "--frames", f"0:{frames}",
+                          "--quiet", "--out", str(shoot)])
+        count = 5 * frames
+        rows = []
+        for label, shadows in (("colour distance", False), ("--shadows (brightness and chromaticity)", True)):
+            inside = _median_ms(lambda s=shadows: run_masks(shoot / "images", str(shoot / "background"),
+                                                            Path(tmp) / "cut", Segmentation(shadows=s),
+                                                            progress=False), repeats)
+            command = ["masks", "--images", str(shoot / "images"), "--background", str(shoot / "background"),
+                       "--quiet", "--out", str(Path(tmp) / "cut")] + (["--shadows"] if shadows else [])
+            one, many = [], []
+            for _ in range(repeats):
+                one.append(_command_seconds(command + ["--frames", "0:1"]))
+                many.append(_command_seconds(command))
+            per_image = (statistics.median(many) - statistics.median(one)) / (count - 5)
+            rows.append(f"| {label} | {1000 * count / inside:.0f} | {1 / per_image:.0f} | "
+                        f"{statistics.median(one):.2f} |")
+    lines = [f"| masks of {count} pictures (512x512) | images per second, in the process | images per second, the "
+             "command | the command's start-up and first 5 images (s) |", "| --- | --- | --- | --- |"]
+    return "\n".join(lines + rows)
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark: ``sections`` maps a title
     (``"fit (x86_64, ...)"``) to its text, and replaces the section of the same benchmark (the title's first
@@ -409,4 +443,4 @@ def write_report(sections: dict[str, str], path: Path) -> None:
 
 
 BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh,
-           "kernels": bench_kernels, "commands": bench_commands, "motions": bench_motions}
+           "kernels": bench_kernels, "commands": bench_commands, "motions": bench_motions, "masks": bench_masks}

@@ -38,16 +38,35 @@ def _positive_size(text: str) -> int:
 
 def _motion(body, body_name: str, name: str, args: argparse.Namespace | None = None):
     """``(T, P)`` the built-in motion ``name`` of the body, or the clip file it names (brought in with the
-    command's ``--fps``, ``--skeleton``, ``--place`` and ``--joints``); an unknown name lists the body's motions."""
+    command's ``--fps``, ``--skeleton``, ``--place`` and ``--joints``), moved under the rig with ``--place rig``;
+    an unknown name lists the body's motions."""
     from torchcap import bodies, motions
 
     if motions.is_file(name):
-        return motions.poses(body, _motion_spec(name, args))
+        return _placed(motions.poses(body, _motion_spec(name, args)), body, args)
     known = bodies.motion_names(body_name)
     if name not in known:
         raise TorchcapError(f"unknown motion {name!r} for the {body_name} body; choose from {', '.join(known)} "
                             "or give a .bvh or .amc file")
-    return body.motion(name)
+    return _placed(body.motion(name), body, args)
+
+
+def _placed(poses, body, args: argparse.Namespace | None):
+    """``poses`` with ``--place rig`` moved as a sweep's ``place = "rig"`` moves them: the path centred under the
+    point the ``--rig``'s optical axes pass nearest, heights unchanged; otherwise as they are."""
+    if args is None or getattr(args, "place", None) != "rig":
+        return poses
+    from torchcap.cameras.coverage import rig_point
+    from torchcap.motions import at_rig
+    from torchcap.sweep.config import fixed_rig
+
+    if getattr(args, "rig", None) is None:  # mesh, export: no cameras to place the motion under
+        raise TorchcapError("--place rig moves a motion under a rig's cameras: it is for render (with --rig)")
+    try:
+        point = rig_point(fixed_rig(args.rig, ".", tuple(getattr(args, "size", None) or (512, 512))), args.rig)
+    except TorchcapError as err:
+        raise TorchcapError(f"--place rig: {err}") from None
+    return at_rig(poses, point, body.chain.position_params)
 
 
 def _clip_summary(args: argparse.Namespace, body) -> list[str]:
@@ -96,6 +115,9 @@ def _postures(args: argparse.Namespace, body):
     from torchcap.io import parse_frames, read_poses, select_frames
 
     if args.poses is not None:
+        if getattr(args, "place", None) == "rig":  # written postures are where they were: moving them is a new motion
+            raise TorchcapError(f"--place rig moves a --motion; the postures of --poses {args.poses} stay "
+                                "where they are")
         frame_ids, poses = read_poses(args.poses, args.body)
         if not frame_ids:
             raise TorchcapError(f"--poses {args.poses} holds no frame")
@@ -121,9 +143,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     from torchcap import conditions
     from torchcap.bodies import make
-    from torchcap.cameras import presets as rig_presets
     from torchcap.cameras.calibration import write_calibration
     from torchcap.cameras.coverage import edge_warnings, touching_edge
+    from torchcap.cli_real import ShootWriter, render_rigs
     from torchcap.io import frame_name, write_mask, write_poses
     from torchcap.outputs import output_folder
     from torchcap.progress import bar
@@ -132,13 +154,17 @@ def cmd_render(args: argparse.Namespace) -> int:
     body = make(args.body)
     source, frame_ids, poses = _postures(args, body)
     condition = _render_condition(args)
-    rigs = rig_presets.preset_rigs(args.rig, poses, tuple(args.size))
+    rigs, moving = render_rigs(args, poses)
+    if args.images and moving:
+        raise TorchcapError(f"--images: the rig {args.rig} follows the subject, so its cameras have no background "
+                            "plate; take a fixed rig")
     given = conditions.calibrated(rigs, condition, args.rig)  # what the studio's calibration says
     (out / "masks").mkdir(parents=True, exist_ok=True)
     write_calibration(given[0], out / "calibration.toml")
     if given is not rigs:
         write_calibration(rigs[0], out / "calibration_true.toml")
-    if rig_presets.is_moving(args.rig):
+    shoot = ShootWriter(out, body, rigs[0], poses) if args.images else None
+    if moving:
         (out / "calibration").mkdir(exist_ok=True)
         for f, rig in zip(frame_ids, given):
             write_calibration(rig, out / "calibration" / f"{frame_name(f)}.toml")
@@ -154,9 +180,12 @@ def cmd_render(args: argparse.Namespace) -> int:
         for i in range(0, len(frame_ids), 8):  # render and write in chunks: memory stays small
             t0 = time.perf_counter()
             sil = conditions.render(body, motion, at[i:i + 8], rigs[i:i + 8], condition, args.rig)
+            clean = sil
             seen = conditions.apply(sil, rigs[i:i + 8], condition, args.rig, source, frame_ids[i:i + 8])
             sil = seen.masks
             seconds += time.perf_counter() - t0
+            if shoot is not None:  # photographed before the mask conditions: they model segmentation's errors
+                shoot.write(clean, poses[i:i + 8], rigs[i:i + 8], frame_ids[i:i + 8])
             missing += int(seen.missing.sum())
             for k in range(sil.shape[0]):
                 for c, name in enumerate(rigs[0].names):
@@ -171,18 +200,26 @@ def cmd_render(args: argparse.Namespace) -> int:
     volume = body.true_volume(poses)
     pix = torch.cat(pixels)
     print(f"rendered {source} ({args.body} body): {len(frame_ids)} frames x {len(rigs[0])} cameras ({args.rig}) "
-          f"at {args.size[0]}x{args.size[1]} into {out}")
+          f"at {_sizes_text(rigs[0])} into {out}")
     print(f"  render {1000 * seconds / len(frame_ids):.1f} ms per frame (all cameras), {total:.1f} s with PNG writing")
     print(f"  silhouette pixels per camera: mean {pix.mean():.0f}, min {pix.min():.0f}, max {pix.max():.0f}")
     print(f"  true dummy volume: mean {volume.mean():.5f} m^3 (min {volume.min():.5f}, max {volume.max():.5f})")
     for line in _clip_summary(args, body) + edge_warnings(rigs[0].names, torch.cat(edges)):
         print(line)
+    if shoot is not None:
+        print(shoot.summary())
     if not condition.is_ideal:
         changed = ", ".join(f"{k} {v:g}" for k, v in condition.to_dict().items() if v and k != "seed")
         print(f"  condition {args.condition} ({changed}; seed {condition.seed}): {missing} mask(s) missing"
               + ("; calibration.toml is the calibration as estimated, calibration_true.toml the true one"
                  if given is not rigs else ""))
     return 0
+
+
+def _sizes_text(rig) -> str:
+    """``512x512``, or each size where the cameras differ."""
+    sizes = sorted({f"{int(w)}x{int(h)}" for w, h in rig.sizes.tolist()})
+    return ", ".join(sizes)
 
 
 def _render_condition(args: argparse.Namespace):
@@ -241,6 +278,7 @@ def cmd_mesh(args: argparse.Namespace) -> int:
 
 
 def _bounds(values) -> tuple[float, ...]:
+    """``--bounds`` as given, else the active area (``view``; carve and capture default to :func:`_layout_bounds`)."""
     from torchcap.cameras.presets import STUDIO_BOUNDS
 
     return STUDIO_BOUNDS if values is None else tuple(values)
@@ -312,10 +350,9 @@ def cmd_carve(args: argparse.Namespace) -> int:
 
     if args.out:
         output_file(args.out, (".ply",))
-    grid, rig0, found, frames, rigs = _read_layout(args)
+    grid, rig0, found, frames, rigs, why = _read_layout(args)
     if not args.json:
-        print(f"carving {len(frames)} frame(s), {len(rig0)} cameras, {args.voxel:g} mm voxels "
-              f"({grid.shape[0]} x {grid.shape[1]} x {grid.shape[2]})")
+        print(_layout_line("carving", grid, len(rig0), frames, args.voxel, why))
         print(f"{'frame':>6} {'inner_voxels':>12} {'boundary_voxels':>15} {'volume_m3':>10} "
               f"{'connected_m3':>12} {'components':>10}", flush=True)
     formats = None
@@ -347,13 +384,21 @@ def cmd_carve(args: argparse.Namespace) -> int:
 
 def _add_layout_arguments(p) -> None:
     """The options that name a studio layout on disk and the carving grid (carve, capture)."""
-    p.add_argument("--calib", required=True, help="calibration TOML (or a folder of per-frame <frame>.toml files)")
+    p.add_argument("--calib", required=True, help="calibration: anipose TOML, EasyMocap folder (intri.yml, extri.yml), "
+                                                  "or a folder of per-frame <frame>.toml files")
     p.add_argument("--masks", required=True,
                    help="folder with one sub-folder of masks per camera, named by frame number (000007.png, 7.jpg): "
                         "PNG, JPEG, TIFF, BMP or any image pillow reads; other files are skipped with a warning")
     p.add_argument("--voxel", required=True, type=float, help="voxel size in mm")
-    p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="carving bounds in metres (default: the 4 m x 4 m active area, 0 to 2.2 m high)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                       help="carving bounds in metres (default: the box every camera of --calib sees, as torchcap "
+                            "rig-info finds it, rounded outward to whole voxels; for a per-frame calibration folder, "
+                            "a rig that follows the subject, the active area of --place origin)")
+    where.add_argument("--place", choices=("origin", "rig"),
+                       help="where the subject was put (render --place, a sweep's place): the carving bounds are the "
+                            "sweep's, a 4 m x 4 m active area 0 to 2.2 m high centred on the origin, or under the "
+                            "point the rig's optical axes pass nearest")
     p.add_argument("--frames", help="frame range a:b[:step] (frame numbers, b excluded)")
 
 
@@ -362,9 +407,10 @@ def _read_layout(args: argparse.Namespace):
     from torchcap.carving.grid import VoxelGrid
     from torchcap.io import find_masks, first_rig, read_rigs, select_frames
 
-    bounds = _bounds(args.bounds)
-    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
+    VoxelGrid.from_bounds(_bounds(args.bounds), args.voxel / 1000.0)  # the voxel size checked before files are read
     rig0 = first_rig(args.calib)
+    bounds, why = _layout_bounds(args, rig0)
+    grid = VoxelGrid.from_bounds(bounds, args.voxel / 1000.0)
     found = find_masks(args.masks, rig0)
     frames = select_frames(found.frames, args.frames)
     _warn_skipped(found)
@@ -372,7 +418,51 @@ def _read_layout(args: argparse.Namespace):
     _warn_missing(found, rig0.names, frames)
     rigs = read_rigs(args.calib, frames)
     _warn_blind_cameras(rigs[0], bounds)
-    return grid, rig0, found, frames, rigs
+    return grid, rig0, found, frames, rigs, why
+
+
+def _layout_line(doing: str, grid, cameras: int, frames: list[int], voxel_mm: float, why: str) -> str:
+    """The header of carve and capture: frames, cameras, the grid and the bounds it covers (and whence)."""
+    extent = [o + n * grid.voxel_size for o, n in zip(grid.origin, grid.shape)]
+    box = ", ".join(f"{v:.2f}" for v in (*grid.origin, *extent))
+    return (f"{doing} {len(frames)} frame(s), {cameras} cameras, {voxel_mm:g} mm voxels ({grid.shape[0]} x "
+            f"{grid.shape[1]} x {grid.shape[2]}) within [{box}] m ({why})")
+
+
+def _layout_bounds(args: argparse.Namespace, rig) -> tuple[tuple[float, ...], str]:
+    """The carving bounds of carve and capture, and where they come from: ``--bounds``; ``--place``: the sweep's
+    (the active area, at the origin or under the rig's axes); else the common view of ``rig`` (the calibration
+    file's), or the active area for a per-frame calibration folder."""
+    from torchcap.cameras.coverage import area_at, rig_point
+    from torchcap.cameras.presets import STUDIO_BOUNDS
+
+    if args.bounds is not None:
+        return tuple(args.bounds), "as given"
+    # <frame>.toml files (torchcap.io.first_rig), not a folder of one rig: a rig that follows the subject, its view too
+    moving = Path(args.calib).is_dir() and any(p.stem.isdigit() for p in Path(args.calib).glob("*.toml"))
+    if args.place == "rig":
+        if moving:
+            raise TorchcapError(f"--place rig: the rig of {args.calib} (a per-frame calibration folder) follows the "
+                                "subject: its cameras have no fixed place")
+        try:
+            return area_at(rig_point(rig, args.calib)), "the active area under the rig's axes"
+        except TorchcapError as err:
+            raise TorchcapError(f"--place rig: {err}") from None
+    if args.place == "origin" or moving:
+        return STUDIO_BOUNDS, "the active area"
+    return _common_view_bounds(rig, args.calib, args.voxel / 1000.0), "the rig's common view"
+
+
+def _common_view_bounds(rig, calib: str, voxel_size: float) -> tuple[float, ...]:
+    """The box every camera of ``rig`` sees, in whole voxels counted from the active area's corner
+    (:func:`torchcap.cameras.coverage.carving_bounds`); refused where it is empty."""
+    from torchcap.cameras.coverage import carving_bounds
+
+    bounds = carving_bounds(rig, voxel_size)
+    if bounds is None:
+        raise TorchcapError(f"no point is seen by every camera of {calib} (torchcap rig-info {calib}): the default "
+                            "carving bounds, their common view, are empty; give --bounds X0 Y0 Z0 X1 Y1 Z1 (m)")
+    return bounds
 
 
 def _warn_missing(found, cameras: list[str], frames: list[int]) -> None:
@@ -425,7 +515,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
     config.validate()
     out = output_file(args.out, (".csv",))
     needs_silhouettes = objective(args.objective).needs_silhouettes
-    grid, rig0, found, frames, rigs = _read_layout(args)
+    grid, rig0, found, frames, rigs, why = _read_layout(args)
+    print(_layout_line("capturing", grid, len(rig0), frames, args.voxel, why), flush=True)
     body = make(args.body)
 
     edges = []
@@ -734,7 +825,8 @@ def _add_body_argument(p) -> None:
 def _rig_help() -> str:
     from torchcap.cameras.presets import PRESETS
 
-    return f"rig presets joined by '+', e.g. P1+top (five cameras); presets: {', '.join(PRESETS)}"
+    return (f"rig presets joined by '+', e.g. P1+top (five cameras); presets: {', '.join(PRESETS)}; or a calibration "
+            "file (anipose TOML, EasyMocap intri.yml/extri.yml folder) with its own image sizes")
 
 
 def _motion_help() -> str:
@@ -767,9 +859,12 @@ def _add_clip_options(p) -> None:
     group.add_argument("--skeleton", metavar="FILE.asf",
                        help="the skeleton of an .amc (default: <folder>/<prefix>.asf, prefix the name before the "
                             "first '_', or the only .asf)")
-    group.add_argument("--place", choices=[p for p in PLACES if p != "rig"],
+    group.add_argument("--place", choices=PLACES,
                        help="centre: the path centred over the origin, feet on the floor (default); keep: as "
-                            "recorded (the default for a BVH torchcap wrote)")
+                            "recorded (the default for a BVH torchcap wrote); rig (render, a built-in motion too): "
+                            "centred, then moved under the point the --rig's optical axes pass nearest (torchcap "
+                            "rig-info), as a sweep's place = \"rig\"; not with --poses, whose postures stay where "
+                            "they are")
     group.add_argument("--joints", metavar="FILE.toml", help="landmark = \"joint name\" lines for a skeleton whose "
                                                             "names no built-in table knows (docs/motions.md)")
 
@@ -778,8 +873,9 @@ def _add_render(p) -> None:
     _add_posture_source(p, "its frame numbers name the masks")
     p.add_argument("--rig", required=True, help=_rig_help())
     p.add_argument("--out", required=True, help="output folder, created if missing")
-    p.add_argument("--size", nargs=2, type=_positive_size, default=[512, 512], metavar=("W", "H"),
-                   help="image size in pixels (default: 512 512)")
+    p.add_argument("--size", nargs=2, type=_positive_size, metavar=("W", "H"),
+                   help="image size of a preset's cameras in pixels (default: 512 512; a calibration file has its "
+                        "own)")
     p.add_argument("--frames", help="frame range a:b (frame numbers, b excluded)")
     _add_body_argument(p)
     p.add_argument("--conditions", metavar="FILE",
@@ -788,6 +884,10 @@ def _add_render(p) -> None:
     p.add_argument("--condition", metavar="NAME",
                    help="the condition set of --conditions to apply: degraded masks (missing ones not written) and "
                         "the calibration as estimated (the true one in calibration_true.toml)")
+    p.add_argument("--images", action="store_true",
+                   help="also what a real shoot gives: shaded pictures (images/<camera>/<frame>.png), empty-studio "
+                        "plates (background/<camera>.png) and a calibration object's points and detected pixels "
+                        "(target/world.csv, target/pixels/<camera>.csv)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_render)
 
@@ -897,7 +997,8 @@ def cmd_rig_info(args: argparse.Namespace) -> int:
 
 
 def _add_rig_info(p) -> None:
-    p.add_argument("rig", help="a calibration TOML (anipose / Pose2Sim), or a fixed rig preset such as P1+top")
+    p.add_argument("rig", help="a calibration (anipose / Pose2Sim TOML, EasyMocap folder), or a fixed rig preset such "
+                               "as P1+top")
     p.add_argument("--plot", metavar="FILE.png", help="also a top-view figure: cameras, where they look, the floor "
                                                       "area every camera sees")
     p.add_argument("--region", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
@@ -956,6 +1057,16 @@ def _add_report(p) -> None:
     p.set_defaults(func=cmd_report)
 
 
+def _cli_real(name: str):
+    """A command's argument adder from :mod:`torchcap.cli_real`, imported when the command runs."""
+    def add(p) -> None:
+        from torchcap import cli_real
+
+        getattr(cli_real, name)(p)
+
+    return add
+
+
 #: command -> (one-line help, the function adding its arguments, examples); a command's arguments (and the modules their
 #: choices come from) are only built when it runs, so that ``torchcap --help`` and each command start quickly
 COMMANDS = {
@@ -978,6 +1089,13 @@ COMMANDS = {
     "rig-info": ("where a rig's cameras are and look, the point their axes pass nearest, and the volume every "
                  "camera sees (what can be carved)", _add_rig_info,
                  ["torchcap rig-info walk/calibration.toml --plot rig.png", "torchcap rig-info P1+top --json"]),
+    "calibrate": ("estimate cameras from a calibration object's known points and their pixels (intrinsics, "
+                  "distortion, pose): the calibration file every command reads", _cli_real("add_calibrate"),
+                  ["torchcap calibrate --points shoot/target/world.csv --pixels shoot/target/pixels --size 512 512 "
+                   "--out shoot/estimated.toml"]),
+    "masks": ("cut pictures or videos into silhouette masks by background subtraction", _cli_real("add_masks"),
+              ["torchcap masks --images shoot/images --background shoot/background --shadows --out shoot/cut",
+               "torchcap masks --images videos --background median:25 --out videos-masks"]),
     "carve": ("carve voxel visual hulls from a calibration file and silhouette masks", _add_carve,
               ["torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 20 --frames 0:1 --out hull.ply",
                "torchcap carve --calib walk/calibration.toml --masks walk/masks --voxel 35 --json"]),

@@ -2,7 +2,8 @@
 
 Layout written by ``torchcap render`` (and what real cameras provide)::
 
-    DIR/calibration.toml                 the rig (anipose / Pose2Sim format)
+    DIR/calibration.toml                 the rig (anipose / Pose2Sim format; ``--calib`` also reads an EasyMocap
+                                         folder of intri.yml and extri.yml, torchcap.cameras.formats)
     DIR/calibration/<frame>.toml         per-frame rigs, only for moving rigs (ORT)
     DIR/masks/<camera name>/<frame>.png  one silhouette per camera and frame
     DIR/poses.csv                        frame, then the 32 posture parameters
@@ -253,12 +254,14 @@ def read_poses(path: str | Path, body: str | None = None) -> tuple[list[int], to
 
 
 def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:
-    """The rig at each frame: one calibration file for all, or a folder of ``<frame>.toml`` files (moving rigs)."""
+    """The rig at each frame: one calibration for all (a TOML file or an EasyMocap folder,
+    :func:`~torchcap.cameras.formats.read_rig_file`), or a folder of ``<frame>.toml`` files (moving rigs)."""
     from torchcap.cameras.calibration import read_calibration
+    from torchcap.cameras.formats import is_easymocap, read_rig_file
 
     calib = Path(calib)
-    if not calib.is_dir():
-        rig = read_calibration(calib)
+    if not calib.is_dir() or is_easymocap(calib):
+        rig = read_rig_file(calib)
         return [rig] * len(frames)
     rigs = []
     for f in frames:
@@ -272,16 +275,19 @@ def read_rigs(calib: str | Path, frames: list[int]) -> list[Rig]:
 
 
 def first_rig(calib: str | Path) -> Rig:
-    """The rig of a calibration file, or of the first file in a per-frame calibration folder."""
+    """The rig of a calibration (a TOML file or an EasyMocap folder), or of the first file in a per-frame
+    calibration folder."""
     from torchcap.cameras.calibration import read_calibration
+    from torchcap.cameras.formats import is_easymocap, read_rig_file
 
     calib = Path(calib)
-    if calib.is_dir():
+    if calib.is_dir() and not is_easymocap(calib):
         files = sorted(p for p in calib.glob("*.toml") if p.stem.isdigit())
         if not files:
-            raise TorchcapError(f"calibration folder {calib} holds no <frame>.toml files")
+            raise TorchcapError(f"calibration folder {calib} holds no <frame>.toml files (nor EasyMocap's intri.yml "
+                                "and extri.yml)")
         return read_calibration(files[0])
-    return read_calibration(calib)
+    return read_rig_file(calib)
 
 
 def select_frames(frames: list[int], spec: str | None) -> list[int]:

@@ -1,6 +1,7 @@
 """Cameras: the rig containers (:mod:`~torchcap.cameras.rig`, where the conventions are written down), the one
 projection path (:mod:`~torchcap.cameras.projection`), the paper's rigs (:mod:`~torchcap.cameras.presets`) and
-calibration files (:mod:`~torchcap.cameras.calibration`)."""
+calibration files (anipose TOML :mod:`~torchcap.cameras.calibration`, EasyMocap YAML
+:mod:`~torchcap.cameras.easymocap`, either through :func:`~torchcap.cameras.formats.read_rig_file`)."""
 
 from torchcap.cameras.projection import (
     UNDISTORT_TOLERANCE,

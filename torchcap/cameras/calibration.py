@@ -13,7 +13,11 @@ One ``[cam_N]`` table per camera::
 
 Tables not named ``cam_*`` (``[metadata]`` and the like) are ignored. The
 conventions are those of :mod:`torchcap.cameras`. Reading a file and writing
-the rig back gives the same values.
+the rig back gives the same values. A camera centre more than
+:data:`MAX_CENTRE_M` from the origin is refused: the file is taken to be in
+millimetres. The checks of one camera's values are shared with the EasyMocap
+reader (:mod:`torchcap.cameras.easymocap`); :func:`torchcap.cameras.formats.read_rig_file`
+reads either format.
 """
 
 from __future__ import annotations
@@ -27,12 +31,15 @@ import torch
 
 from torchcap.cameras import DTYPE, Rig
 from torchcap.errors import TorchcapError
-from torchcap.rotations import is_rotation, rodrigues_to_matrix
+from torchcap.rotations import is_rotation, matrix_to_rodrigues, rodrigues_to_matrix
 
 REQUIRED = ("name", "size", "matrix", "distortions", "rotation", "translation")
+#: Cameras further from the world origin than this (metres) mean a calibration in millimetres: studios are smaller.
+MAX_CENTRE_M = 100.0
 
 
-def _numbers(value, shape: tuple[int, ...], where: str) -> torch.Tensor:
+def checked_numbers(value, shape: tuple[int, ...], where: str) -> torch.Tensor:
+    """``value`` as a float64 tensor of ``shape``, all finite, or a TorchcapError naming ``where``."""
     try:
         tensor = torch.tensor(value, dtype=DTYPE)
     except (TypeError, ValueError):
@@ -42,6 +49,58 @@ def _numbers(value, shape: tuple[int, ...], where: str) -> torch.Tensor:
     if not bool(torch.isfinite(tensor).all()):
         raise TorchcapError(f"{where} has a non-finite number: {value!r}")
     return tensor
+
+
+def check_name(name, where: str) -> str:
+    """A camera name: a non-empty string without ``/`` (it names the camera's mask folder)."""
+    if not isinstance(name, str) or not name or "/" in name:
+        raise TorchcapError(f"{where} name must be a non-empty string usable as a folder name, got {name!r}")
+    return name
+
+
+def check_size(size: torch.Tensor, where: str) -> torch.Tensor:
+    """``(2,)`` image size ``(width, height)``: positive whole numbers, returned as long."""
+    if bool((size <= 0).any()) or bool((size != size.round()).any()):
+        raise TorchcapError(f"{where} must be two positive whole numbers [width, height], got {size.tolist()}")
+    return size.to(torch.long)
+
+
+def check_intrinsics(K: torch.Tensor, where: str) -> torch.Tensor:
+    """``(3, 3)`` pinhole matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with ``fx, fy > 0``."""
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or (K[2] != torch.tensor([0.0, 0.0, 1.0], dtype=DTYPE)).any():
+        raise TorchcapError(f"{where} must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
+    return K
+
+
+def check_distortion(dist: torch.Tensor, where: str) -> torch.Tensor:
+    """4 or 5 OpenCV coefficients ``(k1, k2, p1, p2[, k3])`` to ``(5,)``."""
+    if dist.ndim != 1 or len(dist) not in (4, 5):
+        raise TorchcapError(f"{where} must be 4 or 5 numbers (k1, k2, p1, p2[, k3])")
+    return torch.cat([dist, torch.zeros(5 - len(dist), dtype=DTYPE)])
+
+
+def check_rotation(R: torch.Tensor, where: str) -> torch.Tensor:
+    """``(3, 3)`` proper rotation, to the precision files are written with."""
+    if not bool(is_rotation(R, atol=1e-5)):
+        raise TorchcapError(f"{where} is not a rotation matrix (orthonormal with determinant +1)")
+    return R
+
+
+def check_metres(rig: Rig, path: Path) -> Rig:
+    """``rig`` unless a camera centre is more than :data:`MAX_CENTRE_M` from the origin (translations in mm)."""
+    for name, distance in zip(rig.names, rig.centres.norm(dim=-1).tolist()):
+        if distance > MAX_CENTRE_M:
+            raise TorchcapError(f"{path}: camera {name}'s centre is {distance:.4g} m from the origin (more than "
+                                f"{MAX_CENTRE_M:g} m): translations must be in metres; if they are in millimetres, "
+                                "divide them by 1000")
+    return rig
+
+
+def check_unique(names: list[str], path: Path) -> None:
+    """Refuse two cameras of one name (they would share a mask folder)."""
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise TorchcapError(f"{path}: camera names must be unique, repeated: {', '.join(sorted(dup))}")
 
 
 def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor,
@@ -54,40 +113,30 @@ def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch
         raise TorchcapError(f"{where} is missing {', '.join(missing)}")
     if table.get("fisheye", False):
         raise TorchcapError(f"{where} is a fisheye camera; only the pinhole model with OpenCV distortion is supported")
-    name = table["name"]
-    if not isinstance(name, str) or not name or "/" in name:
-        raise TorchcapError(f"{where} name must be a non-empty string usable as a folder name, got {name!r}")
-    size = _numbers(table["size"], (2,), f"{where} size")
-    if bool((size <= 0).any()) or bool((size != size.round()).any()):
-        raise TorchcapError(f"{where} size must be two positive whole numbers [width, height], got {table['size']!r}")
-    K = _numbers(table["matrix"], (3, 3), f"{where} matrix")
-    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or (K[2] != torch.tensor([0.0, 0.0, 1.0], dtype=DTYPE)).any():
-        raise TorchcapError(f"{where} matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0")
-    dist = torch.tensor(table["distortions"], dtype=DTYPE) if isinstance(table["distortions"], list) else None
-    if dist is None or dist.ndim != 1 or len(dist) not in (4, 5):
+    name = check_name(table["name"], where)
+    size = check_size(checked_numbers(table["size"], (2,), f"{where} size"), f"{where} size")
+    K = check_intrinsics(checked_numbers(table["matrix"], (3, 3), f"{where} matrix"), f"{where} matrix")
+    value = table["distortions"]
+    if not isinstance(value, list) or len(value) not in (4, 5):  # before the tensor: ragged lists do not make one
         raise TorchcapError(f"{where} distortions must be 4 or 5 numbers (k1, k2, p1, p2[, k3])")
-    dist = _numbers(table["distortions"], (len(dist),), f"{where} distortions")
-    dist = torch.cat([dist, torch.zeros(5 - len(dist), dtype=DTYPE)])
+    dist = check_distortion(checked_numbers(value, (len(value),), f"{where} distortions"), f"{where} distortions")
     rot_value = table["rotation"]
     if isinstance(rot_value, list) and rot_value and isinstance(rot_value[0], list):
-        R = _numbers(rot_value, (3, 3), f"{where} rotation")
-        if not bool(is_rotation(R, atol=1e-5)):
-            raise TorchcapError(f"{where} rotation is not a rotation matrix (orthonormal with determinant +1)")
-        from torchcap.rotations import matrix_to_rodrigues
-
+        R = check_rotation(checked_numbers(rot_value, (3, 3), f"{where} rotation"), f"{where} rotation")
         rvec = matrix_to_rodrigues(R)
     else:
-        rvec = _numbers(rot_value, (3,), f"{where} rotation")
+        rvec = checked_numbers(rot_value, (3,), f"{where} rotation")
         R = rodrigues_to_matrix(rvec)
-    t = _numbers(table["translation"], (3,), f"{where} translation")
-    return name, K, R, t, dist, size.to(torch.long), rvec
+    t = checked_numbers(table["translation"], (3,), f"{where} translation")
+    return name, K, R, t, dist, size, rvec
 
 
 def read_calibration(path: str | Path) -> Rig:
     """Read a calibration TOML file into a :class:`Rig` (cameras in ``cam_N`` order).
 
     Raises:
-        TorchcapError: naming the file, table and key of any problem.
+        TorchcapError: naming the file, table and key of any problem, or the camera of a translation that looks
+            like millimetres (:func:`check_metres`).
     """
     path = Path(path)
     if not path.is_file():
@@ -101,12 +150,10 @@ def read_calibration(path: str | Path) -> Rig:
         raise TorchcapError(f"{path} has no [cam_N] tables")
     cams = [_camera(data[k], k, path) for k in keys]
     names = [c[0] for c in cams]
-    dup = {n for n in names if names.count(n) > 1}
-    if dup:
-        raise TorchcapError(f"{path}: camera names must be unique, repeated: {', '.join(sorted(dup))}")
+    check_unique(names, path)
     _, K, R, t, dist, sizes, rvec = zip(*cams, strict=True)
-    return Rig(names, torch.stack(K), torch.stack(R), torch.stack(t), torch.stack(dist), torch.stack(sizes),
-               torch.stack(rvec))
+    return check_metres(Rig(names, torch.stack(K), torch.stack(R), torch.stack(t), torch.stack(dist),
+                            torch.stack(sizes), torch.stack(rvec)), path)
 
 
 def _camera_order(key: str):

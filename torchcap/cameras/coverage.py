@@ -7,12 +7,15 @@ project (through :func:`torchcap.cameras.projection.project`, as the carver does
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
+from torchcap.cameras.presets import STUDIO_BOUNDS
 from torchcap.cameras.projection import project
 from torchcap.cameras.rig import DTYPE, Rig
+from torchcap.errors import TorchcapError
 
 
 def viewing_directions(rig: Rig) -> torch.Tensor:
@@ -44,6 +47,23 @@ def axes_meeting_point(rig: Rig) -> tuple[torch.Tensor, float] | None:
     point = torch.linalg.solve(a, b)
     gaps = (across @ (point - centres)[..., None])[..., 0].norm(dim=-1)
     return point, float(gaps.pow(2).mean().sqrt())
+
+
+def rig_point(rig: Rig, name: str) -> tuple[float, float]:
+    """``(x, y)`` of :func:`axes_meeting_point`, where motions are placed under a fixed rig (``place = "rig"``);
+    refused, naming the rig ``name``, where the axes do not meet."""
+    meeting = axes_meeting_point(rig)
+    if meeting is None:
+        raise TorchcapError(f"rig {name}: its optical axes do not meet (one camera, or parallel axes); a motion "
+                            "cannot be placed where they look")
+    return float(meeting[0][0]), float(meeting[0][1])
+
+
+def area_at(point_xy: tuple[float, float], bounds: tuple[float, ...] = STUDIO_BOUNDS) -> tuple[float, ...]:
+    """The carving bounds of a motion placed under ``point_xy``: ``bounds`` (the active area, centred on the
+    origin) moved there, heights unchanged."""
+    x, y = point_xy
+    return (bounds[0] + x, bounds[1] + y, bounds[2], bounds[3] + x, bounds[4] + y, bounds[5])
 
 
 def seen_by(rig: Rig, points: torch.Tensor, margin_px: float = 0.0) -> torch.Tensor:
@@ -132,6 +152,34 @@ def common_view(rig: Rig, region: tuple[float, ...] | None = None, spacing: floa
     return CommonView(box, float(seen.sum()) * spacing ** 3, floor_box, column, extent, spacing)
 
 
+#: the most lattice points :func:`carving_bounds` looks at (a coarser lattice over a larger hall: a fraction of a
+#: second for the command line)
+CARVING_LATTICE = 4e6
+
+
+def carving_bounds(rig: Rig, voxel_size: float, spacing: float = 0.1) -> tuple[float, ...] | None:
+    """Carving bounds ``(x0, y0, z0, x1, y1, z1)`` from what every camera sees: the box of :func:`common_view`
+    over the cameras' extent and the active area under the axes' meeting point (where a subject is placed, in front
+    of cameras that stand on one side), from the floor to the highest camera or the active area's top; padded by one
+    lattice spacing (cells are judged at their centres) and rounded outward to whole voxels of ``voxel_size`` counted
+    from the active area's corner (:data:`~torchcap.cameras.presets.STUDIO_BOUNDS`), so the voxels fall where a
+    sweep's do. None where no point is seen by every camera."""
+    meeting = axes_meeting_point(rig)
+    area = STUDIO_BOUNDS if meeting is None else area_at((float(meeting[0][0]), float(meeting[0][1])))
+    region = default_region(rig, area[5])
+    region = tuple(min(region[k], area[k]) for k in range(3)) + tuple(max(region[k], area[k]) for k in range(3, 6))
+    volume = (region[3] - region[0]) * (region[4] - region[1]) * (region[5] - region[2])
+    spacing = max(spacing, (volume / CARVING_LATTICE) ** (1 / 3))  # a bounded cost in a large hall
+    view = common_view(rig, region, spacing, area[5])
+    if view.box is None:
+        return None
+    lo, hi, corner = view.box[:3] - view.spacing, view.box[3:] + view.spacing, STUDIO_BOUNDS[:3]
+    lower = [c + math.floor((float(v) - c) / voxel_size + 1e-9) * voxel_size for v, c in zip(lo, corner)]
+    upper = [c + math.ceil((float(v) - c) / voxel_size - 1e-9) * voxel_size for v, c in zip(hi, corner)]
+    lower[2] = max(lower[2], region[2])  # nothing below the floor
+    return (*lower, *upper)
+
+
 def describe(rig: Rig, view: CommonView) -> list[str]:
     """Lines for ``torchcap rig-info``: a table of the cameras, the axes' meeting point and the common view."""
     centres, directions, fov = rig.centres, viewing_directions(rig), fields_of_view(rig)
@@ -210,5 +258,6 @@ def top_view(rig: Rig, view: CommonView, path, region=None) -> None:
     plt.close(fig)
 
 
-__all__ = ["viewing_directions", "fields_of_view", "axes_meeting_point", "seen_by", "touching_edge", "edge_warnings",
-           "CommonView", "MAX_LATTICE", "default_region", "common_view", "describe", "top_view"]
+__all__ = ["viewing_directions", "fields_of_view", "axes_meeting_point", "rig_point", "area_at", "seen_by",
+           "touching_edge", "edge_warnings", "CommonView", "MAX_LATTICE", "default_region", "common_view",
+           "CARVING_LATTICE", "carving_bounds", "describe", "top_view"]

@@ -7,7 +7,8 @@ Every key (all but ``motions``, ``rigs`` and ``voxel_mm`` optional)::
     body = "simple"                   # or "mesh" (torchcap.bodies); mesh rows add vertex_error_mm
     motions = ["walk", "clips/dance.bvh", { file = "cmu/07_01.amc", fps = 25, frames = "0:60" }]
                                       # built-in motions, or clips (paths relative to the config; torchcap.motions)
-    rigs = ["P1", "P1+top"]           # presets joined by '+', or paths to calibration TOML files
+    rigs = ["P1", "P1+top"]           # presets joined by '+', or calibration paths: TOML files, EasyMocap
+                                      # folders ("studio/", or its "studio/intri.yml"; torchcap.cameras.formats)
     voxel_mm = [50, 35, 20]
     bounds = [-2, -2, 0, 2, 2, 2.2]   # carving bounds, metres (default: the 4 m x 4 m active area)
     image_size = [512, 512]           # width, height of the presets' cameras
@@ -107,9 +108,9 @@ class SweepConfig:
         motion placed under the rig."""
         if self.bounds is not None or name not in self.at_rig:
             return self.carve_bounds
-        x, y = self.rig_point(rig)
-        b = self.carve_bounds
-        return (b[0] + x, b[1] + y, b[2], b[3] + x, b[4] + y, b[5])
+        from torchcap.cameras.coverage import area_at
+
+        return area_at(self.rig_point(rig))
 
     def rig_point(self, rig: str) -> tuple[float, float]:
         """``(x, y)`` of the point a fixed rig's optical axes pass nearest (:mod:`torchcap.cameras.coverage`)."""
@@ -201,13 +202,9 @@ def fixed_rig(rig: str, base=".", image_size=(512, 512)):
 
 
 def _rig_point(rig: str, base, image_size) -> tuple[float, float]:
-    from torchcap.cameras.coverage import axes_meeting_point
+    from torchcap.cameras.coverage import rig_point
 
-    meeting = axes_meeting_point(fixed_rig(rig, base, image_size))
-    if meeting is None:
-        raise TorchcapError(f"rig {rig}: its optical axes do not meet (one camera, or parallel axes); a motion cannot "
-                            "be placed where they look")
-    return float(meeting[0][0]), float(meeting[0][1])
+    return rig_point(fixed_rig(rig, base, image_size), rig)
 
 
 def _at_rig(raw: dict, motions: tuple[str, ...], rigs: tuple[str, ...], base, image_size, where: str):
@@ -437,7 +434,10 @@ def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, 
 
 
 def _is_path(spec: str) -> bool:
-    return spec.endswith(".toml") or "/" in spec or os.sep in spec
+    """Whether a rig spec is a calibration path (a file of a known suffix, or with a folder) rather than a preset."""
+    from torchcap.cameras.formats import RIG_SUFFIXES
+
+    return spec.lower().endswith(RIG_SUFFIXES) or "/" in spec or os.sep in spec
 
 
 def _rig_path(spec: str, base: Path) -> Path:
