@@ -101,7 +101,7 @@ def test_flat_object_needs_known_intrinsics():
 
     with pytest.raises(TorchcapError, match="coplanar"):
         calibrate(world, pixels, sizes)
-    known = {n: (rig.K[i].numpy(), rig.dist[i].numpy()) for i, n in enumerate(rig.names)}
+    known = {n: (rig.K[i].numpy(), rig.dist[i].numpy(), False) for i, n in enumerate(rig.names)}
     est = as_rig(calibrate(world, pixels, sizes, intrinsics=known))
     assert float((est.centres - rig.centres).norm(dim=-1).max()) < 0.02
 

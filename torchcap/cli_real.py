@@ -139,11 +139,12 @@ def _sizes(args: argparse.Namespace, names: list[str]) -> dict[str, tuple[int, i
 
 
 def _intrinsics(path: str) -> dict:
-    """``{camera: (K, dist)}`` of a calibration file (cameras matched by name)."""
+    """``{camera: (K, dist, fisheye)}`` of a calibration file (cameras matched by name)."""
     from torchcap.cameras.formats import read_rig_file
 
     rig = read_rig_file(path)
-    return {n: (rig.K[i].numpy().copy(), rig.dist[i].numpy().copy()) for i, n in enumerate(rig.names)}
+    wide = rig.fisheye_mask.tolist()
+    return {n: (rig.K[i].numpy().copy(), rig.dist[i].numpy().copy(), bool(wide[i])) for i, n in enumerate(rig.names)}
 
 
 def add_calibrate(p) -> None:

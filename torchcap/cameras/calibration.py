@@ -9,7 +9,7 @@ One ``[cam_N]`` table per camera::
     distortions = [k1, k2, p1, p2, k3]
     rotation = [rx, ry, rz]          # Rodrigues vector, world to camera
     translation = [tx, ty, tz]       # world to camera, metres
-    fisheye = false
+    fisheye = false                  # true: OpenCV's fisheye model, distortions = [k1, k2, k3, k4]
 
 Tables not named ``cam_*`` (``[metadata]`` and the like) are ignored. The
 conventions are those of :mod:`torchcap.cameras`. Reading a file and writing
@@ -104,22 +104,29 @@ def check_unique(names: list[str], path: Path) -> None:
 
 
 def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor,
-                                                       torch.Tensor, torch.Tensor]:
+                                                       torch.Tensor, torch.Tensor, bool]:
     where = f"{path}: [{key}]"
     if not isinstance(table, dict):
         raise TorchcapError(f"{where} is not a table")
     missing = [k for k in REQUIRED if k not in table]
     if missing:
         raise TorchcapError(f"{where} is missing {', '.join(missing)}")
-    if table.get("fisheye", False):
-        raise TorchcapError(f"{where} is a fisheye camera; only the pinhole model with OpenCV distortion is supported")
+    fisheye = table.get("fisheye", False)
+    if not isinstance(fisheye, bool):
+        raise TorchcapError(f"{where} fisheye must be true or false, got {fisheye!r}")
     name = check_name(table["name"], where)
     size = check_size(checked_numbers(table["size"], (2,), f"{where} size"), f"{where} size")
     K = check_intrinsics(checked_numbers(table["matrix"], (3, 3), f"{where} matrix"), f"{where} matrix")
     value = table["distortions"]
-    if not isinstance(value, list) or len(value) not in (4, 5):  # before the tensor: ragged lists do not make one
-        raise TorchcapError(f"{where} distortions must be 4 or 5 numbers (k1, k2, p1, p2[, k3])")
-    dist = check_distortion(checked_numbers(value, (len(value),), f"{where} distortions"), f"{where} distortions")
+    if fisheye:  # anipose's fisheye cameras: OpenCV's fisheye model, (k1, k2, k3, k4)
+        if not isinstance(value, list) or len(value) != 4:
+            raise TorchcapError(f"{where} distortions of a fisheye camera must be 4 numbers (k1, k2, k3, k4)")
+        dist = torch.cat([checked_numbers(value, (4,), f"{where} distortions"), torch.zeros(1, dtype=DTYPE)])
+    else:
+        if not isinstance(value, list) or len(value) not in (4, 5):  # before the tensor: ragged lists make none
+            raise TorchcapError(f"{where} distortions must be 4 or 5 numbers (k1, k2, p1, p2[, k3])")
+        dist = check_distortion(checked_numbers(value, (len(value),), f"{where} distortions"),
+                                f"{where} distortions")
     rot_value = table["rotation"]
     if isinstance(rot_value, list) and rot_value and isinstance(rot_value[0], list):
         R = check_rotation(checked_numbers(rot_value, (3, 3), f"{where} rotation"), f"{where} rotation")
@@ -128,7 +135,7 @@ def _camera(table: dict, key: str, path: Path) -> tuple[str, torch.Tensor, torch
         rvec = checked_numbers(rot_value, (3,), f"{where} rotation")
         R = rodrigues_to_matrix(rvec)
     t = checked_numbers(table["translation"], (3,), f"{where} translation")
-    return name, K, R, t, dist, size, rvec
+    return name, K, R, t, dist, size, rvec, fisheye
 
 
 def read_calibration(path: str | Path) -> Rig:
@@ -151,9 +158,10 @@ def read_calibration(path: str | Path) -> Rig:
     cams = [_camera(data[k], k, path) for k in keys]
     names = [c[0] for c in cams]
     check_unique(names, path)
-    _, K, R, t, dist, sizes, rvec = zip(*cams, strict=True)
+    _, K, R, t, dist, sizes, rvec, fisheye = zip(*cams, strict=True)
+    wide = torch.tensor(fisheye, dtype=torch.bool)
     return check_metres(Rig(names, torch.stack(K), torch.stack(R), torch.stack(t), torch.stack(dist),
-                            torch.stack(sizes), torch.stack(rvec)), path)
+                            torch.stack(sizes), torch.stack(rvec), wide if bool(wide.any()) else None), path)
 
 
 def _camera_order(key: str):
@@ -165,15 +173,16 @@ def calibration_dict(rig: Rig) -> dict:
     """The TOML tables of ``rig`` (plain Python numbers)."""
     out = {}
     rvec = rig.rotation_vectors()
+    wide = rig.fisheye_mask.tolist()
     for i, name in enumerate(rig.names):
         out[f"cam_{i}"] = {
             "name": name,
             "size": [float(s) for s in rig.sizes[i].tolist()],
             "matrix": rig.K[i].tolist(),
-            "distortions": rig.dist[i].tolist(),
+            "distortions": rig.dist[i, :4].tolist() if wide[i] else rig.dist[i].tolist(),
             "rotation": rvec[i].tolist(),
             "translation": rig.t[i].tolist(),
-            "fisheye": False,
+            "fisheye": bool(wide[i]),
         }
     out["metadata"] = {"written_by": "torchcap", "convention": "OpenCV, world to camera, metres"}
     return out

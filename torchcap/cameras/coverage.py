@@ -24,13 +24,19 @@ def viewing_directions(rig: Rig) -> torch.Tensor:
 
 
 def fields_of_view(rig: Rig) -> torch.Tensor:
-    """``(C, 2)`` horizontal and vertical fields of view (degrees) of the undistorted pinhole, from the principal
-    point to both image edges."""
+    """``(C, 2)`` horizontal and vertical fields of view (degrees) from the principal point to both image edges:
+    of the undistorted pinhole, or for a fisheye camera through its lens (the angle whose image is the edge)."""
+    from torchcap.cameras.projection import undistort_fisheye
+
     w, h = rig.sizes[:, 0].to(DTYPE), rig.sizes[:, 1].to(DTYPE)
     fx, fy, cx, cy = rig.K[:, 0, 0], rig.K[:, 1, 1], rig.K[:, 0, 2], rig.K[:, 1, 2]
-    horizontal = torch.atan((cx + 0.5) / fx) + torch.atan((w - 0.5 - cx) / fx)
-    vertical = torch.atan((cy + 0.5) / fy) + torch.atan((h - 0.5 - cy) / fy)
-    return torch.rad2deg(torch.stack([horizontal, vertical], -1))
+    edges = torch.stack([(cx + 0.5) / fx, (w - 0.5 - cx) / fx, (cy + 0.5) / fy, (h - 0.5 - cy) / fy], -1)  # (C, 4)
+    angles = torch.atan(edges)
+    if bool(rig.fisheye_mask.any()):  # an edge at distorted radius d is theta off the axis, theta_d(theta) = d
+        on_axis = torch.stack([edges, torch.zeros_like(edges)], -1)  # (C, 4, 2)
+        wide = torch.atan(undistort_fisheye(on_axis, rig.dist)[..., 0]).nan_to_num(torch.pi / 2)
+        angles = torch.where(rig.fisheye_mask[:, None], wide, angles)
+    return torch.rad2deg(torch.stack([angles[:, 0] + angles[:, 1], angles[:, 2] + angles[:, 3]], -1))
 
 
 def axes_meeting_point(rig: Rig) -> tuple[torch.Tensor, float] | None:

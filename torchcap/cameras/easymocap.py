@@ -269,6 +269,10 @@ def _yaml(names: list[str], entries: list[tuple[str, np.ndarray | int]]) -> str:
 
 
 def _check_writable(rig: Rig) -> None:
+    wide = [n for n, f in zip(rig.names, rig.fisheye_mask.tolist()) if f]
+    if wide:  # EasyMocap's files hold OpenCV's pinhole distortion only
+        raise TorchcapError(f"camera(s) {', '.join(wide)} have the fisheye model, which an EasyMocap calibration "
+                            "cannot hold; write an anipose TOML instead")
     for value in (rig.K, rig.R, rig.t, rig.dist):
         if not bool(torch.isfinite(value).all()):
             raise TorchcapError("cannot write a rig with non-finite numbers")

@@ -12,7 +12,8 @@ where it sees them:
    time.
 
 With known intrinsics (``--intrinsics``) only the pose is estimated (``solvePnPRansac`` then ``solvePnPRefineLM``),
-which also serves coplanar objects. The conventions are OpenCV's, as everywhere in :mod:`torchcap.cameras`.
+which also serves coplanar objects; a known fisheye lens's pixels are undistorted first. The conventions are
+OpenCV's, as everywhere in :mod:`torchcap.cameras`.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ class CameraFit:
     used: list[str]
     dropped: list[str] = field(default_factory=list)
     residuals: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) pixels, of the used markers
+    fisheye: bool = False  # OpenCV's fisheye model (known intrinsics only)
 
     @property
     def rms(self) -> float:
@@ -278,6 +280,31 @@ def residuals(world: np.ndarray, pixels: np.ndarray, K, dist, rvec, tvec) -> np.
     return np.linalg.norm(projected.reshape(-1, 2) - pixels, axis=1)
 
 
+def fisheye_residuals(world: np.ndarray, pixels: np.ndarray, K, dist, rvec, tvec) -> np.ndarray:
+    """:func:`residuals` through OpenCV's fisheye model (``dist[:4]``; its skew is ``K[0, 1] / K[0, 0]``)."""
+    import cv2
+
+    projected, _ = cv2.fisheye.projectPoints(world.reshape(-1, 1, 3), rvec, tvec, K, dist[:4],
+                                             alpha=float(K[0, 1] / K[0, 0]))
+    return np.linalg.norm(projected.reshape(-1, 2) - pixels, axis=1)
+
+
+def normalised(pixels: np.ndarray, K: np.ndarray, dist: np.ndarray, fisheye: bool, name: str) -> np.ndarray:
+    """``(N, 2)`` undistorted normalised coordinates of ``pixels`` through a known lens (torchcap's inverse).
+
+    Raises:
+        TorchcapError: a pixel the lens cannot have made (naming the camera)."""
+    from torchcap.cameras.projection import pixels_to_normalised, undistort
+
+    xy = pixels_to_normalised(torch.tensor(pixels, dtype=DTYPE)[None], torch.tensor(K, dtype=DTYPE)[None])
+    try:
+        xy = undistort(xy, torch.tensor(dist, dtype=DTYPE)[None], fisheye=torch.tensor([fisheye]))
+    except TorchcapError as err:
+        raise TorchcapError(f"camera {name}: its pixels cannot be undistorted by the --intrinsics lens: {err}"
+                            ) from None
+    return xy[0].numpy()
+
+
 def outlier_threshold(errors: np.ndarray) -> float:
     """A marker is an outlier beyond 5 robust standard deviations of the residuals (1.4826 times their median),
     and never within 1 pixel."""
@@ -295,13 +322,14 @@ def depths(world: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
 
 
 def calibrate_camera(name: str, world: dict[str, np.ndarray], pixels: dict[str, np.ndarray], size: tuple[int, int],
-                     model: str = "k1", intrinsics: tuple[np.ndarray, np.ndarray] | None = None, seed: int = 0,
+                     model: str = "k1", intrinsics: tuple[np.ndarray, np.ndarray, bool] | None = None, seed: int = 0,
                      principal: str = "centre") -> CameraFit:
     """Estimate one camera (module docstring) from its ``pixels`` of the ``world`` markers.
 
     Args:
-        size: ``(width, height)``; model: a key of :data:`MODELS`; intrinsics: ``K`` ``(3, 3)`` and distortion
-            ``(5,)`` known beforehand (then only the pose is estimated).
+        size: ``(width, height)``; model: a key of :data:`MODELS`; intrinsics: ``K`` ``(3, 3)``, distortion
+            ``(5,)`` and whether the lens is a fisheye, known beforehand (then only the pose is estimated; a
+            fisheye camera's pixels are undistorted first and its pose found as a pinhole's without a lens).
 
     Raises:
         TorchcapError: too few markers, coplanar markers without intrinsics, markers all behind the camera.
@@ -322,11 +350,17 @@ def calibrate_camera(name: str, world: dict[str, np.ndarray], pixels: dict[str, 
                 keep = ransac(X, x, threshold, seed)
             K0, _, _ = decompose(dlt(X[keep], x[keep]))
             K, dist, rvec, tvec = refine(X[keep], x[keep], K0, size, model, principal)
-        else:
-            K, dist = intrinsics
+        elif not intrinsics[2]:
+            K, dist, _ = intrinsics
             rvec, tvec, inliers = pose(X[keep], x[keep], K, dist, threshold)
             keep[np.flatnonzero(keep)[~inliers]] = False
-        err = residuals(X[keep], x[keep], K, dist, rvec, tvec)
+        else:
+            K, dist, _ = intrinsics
+            xn = normalised(x[keep], K, dist, True, name)
+            rvec, tvec, inliers = pose(X[keep], xn, np.eye(3), np.zeros(5), threshold / float(K[0, 0]))
+            keep[np.flatnonzero(keep)[~inliers]] = False
+        err = (fisheye_residuals if intrinsics is not None and intrinsics[2] else residuals)(
+            X[keep], x[keep], K, dist, rvec, tvec)
         worst = int(np.argmax(err))
         if err[worst] <= outlier_threshold(err) or keep.sum() <= MIN_POINTS:
             break
@@ -338,12 +372,12 @@ def calibrate_camera(name: str, world: dict[str, np.ndarray], pixels: dict[str, 
         raise TorchcapError(f"camera {name}: after estimation all its points lie behind it; check the pixel ids "
                             "against the world points")
     return CameraFit(name, size, K, dist, rvec, tvec, [i for i, k in zip(ids, keep) if k],
-                     [i for i, k in zip(ids, keep) if not k], err)
+                     [i for i, k in zip(ids, keep) if not k], err, intrinsics is not None and bool(intrinsics[2]))
 
 
 def calibrate(world: dict[str, np.ndarray], pixels: dict[str, dict[str, np.ndarray]],
               sizes: dict[str, tuple[int, int]], model: str = "k1",
-              intrinsics: dict[str, tuple[np.ndarray, np.ndarray]] | None = None, principal: str = "centre"
+              intrinsics: dict[str, tuple[np.ndarray, np.ndarray, bool]] | None = None, principal: str = "centre"
               ) -> list[CameraFit]:
     """Every camera of ``pixels`` (``{camera: {id: (u, v)}}``), each with its image size in ``sizes``."""
     if model not in MODELS:
@@ -367,4 +401,5 @@ def as_rig(fits: list[CameraFit]) -> Rig:
     return Rig([f.name for f in fits], torch.tensor(np.asarray([f.K for f in fits]), dtype=DTYPE),
                rodrigues_to_matrix(rvec), torch.tensor(np.asarray([f.tvec for f in fits]), dtype=DTYPE),
                torch.tensor(np.asarray([f.dist for f in fits]), dtype=DTYPE),
-               torch.tensor([list(f.size) for f in fits], dtype=torch.long), rvec)
+               torch.tensor([list(f.size) for f in fits], dtype=torch.long), rvec,
+               torch.tensor([f.fisheye for f in fits]) if any(f.fisheye for f in fits) else None)

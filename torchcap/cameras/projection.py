@@ -7,7 +7,8 @@ The pipeline of :func:`project` is
 
 1. :func:`to_camera`: ``x_cam = R X + t``;
 2. :func:`perspective`: ``(x, y) = x_cam[:2] / z``;
-3. :func:`distort`: OpenCV's ``(k1, k2, p1, p2, k3)``;
+3. :func:`distort`: OpenCV's ``(k1, k2, p1, p2, k3)``, or for a fisheye camera OpenCV's fisheye model
+   (:func:`distort_fisheye`);
 4. :func:`normalised_to_pixels`: ``(u, v) = K (x_d, y_d, 1)``;
 
 and :func:`pixel_rays` runs it backwards (:func:`pixels_to_normalised`, then :func:`undistort`).
@@ -16,6 +17,8 @@ and live with their user, :mod:`torchcap.carving.carve`.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 
@@ -57,11 +60,12 @@ def perspective(cam: torch.Tensor) -> torch.Tensor:
     return cam[..., :2] / safe_depth(cam[..., 2])[..., None]
 
 
-def distort(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+def distort(xy: torch.Tensor, dist: torch.Tensor, fisheye: torch.Tensor | None = None) -> torch.Tensor:
     """OpenCV distortion of normalised coordinates.
 
     Args:
-        xy: ``(*, N, 2)``; dist: ``(*, 5)`` as ``(k1, k2, p1, p2, k3)``.
+        xy: ``(*, N, 2)``; dist: ``(*, 5)`` as ``(k1, k2, p1, p2, k3)``; fisheye: ``(*)`` booleans, the cameras
+            distorted by :func:`distort_fisheye` instead (their ``(k1, k2, k3, k4)`` in ``dist[..., :4]``).
 
     Returns:
         ``(*, N, 2)`` distorted normalised coordinates.
@@ -75,11 +79,33 @@ def distort(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return torch.stack([xd, yd], -1)
+    out = torch.stack([xd, yd], -1)
+    if fisheye is not None and bool(fisheye.any()):
+        out = torch.where(fisheye[..., None, None], distort_fisheye(xy, dist), out)
+    return out
+
+
+def _fisheye_gain(theta: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """``theta_d / theta = 1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8`` ``(*, N)``; ``dist`` ``(*, 5)``."""
+    k1, k2, k3, k4 = (d[..., None] for d in dist[..., :4].unbind(-1))
+    t2 = theta * theta
+    return 1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
+
+
+def distort_fisheye(xy: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """OpenCV's fisheye distortion (``cv2.fisheye``) of normalised coordinates ``(*, N, 2)``, coefficients
+    ``(k1, k2, k3, k4)`` in ``dist[..., :4]``: the point at angle ``theta = atan(r)`` off the axis goes to radius
+    ``theta (1 + k1 theta^2 + ... + k4 theta^8)``. Smooth at the axis (the gain ``theta_d / r`` tends to 1)."""
+    r = xy.norm(dim=-1)
+    theta = torch.atan(r)
+    small = r < 1e-8
+    # atan(r) / r = 1 - r^2 / 3 + ... near the axis, where the quotient would lose its digits
+    scale = torch.where(small, 1 - r * r / 3, theta / torch.where(small, torch.ones_like(r), r))
+    return xy * (scale * _fisheye_gain(theta, dist))[..., None]
 
 
 def undistort(xy_distorted: torch.Tensor, dist: torch.Tensor, iterations: int = 40,
-              tolerance: float = UNDISTORT_TOLERANCE) -> torch.Tensor:
+              tolerance: float = UNDISTORT_TOLERANCE, fisheye: torch.Tensor | None = None) -> torch.Tensor:
     """Invert :func:`distort` by fixed-point iteration (OpenCV's ``undistortPoints`` scheme), checked.
 
     After ``iterations`` steps the result is distorted again and compared with the input; a miss
@@ -91,6 +117,8 @@ def undistort(xy_distorted: torch.Tensor, dist: torch.Tensor, iterations: int = 
     It raises rather than returning a flag: a ray from a non-converged inversion can be wrong by
     hundreds of pixels and nothing downstream can use it, and a flag would let a caller that forgets
     to read it render or fit from those rays silently.
+
+    Fisheye cameras (``fisheye`` ``(*)``) are inverted by :func:`undistort_fisheye` and checked alike.
 
     Args:
         xy_distorted: ``(*, N, 2)`` distorted normalised coordinates; dist: ``(*, 5)``.
@@ -112,13 +140,33 @@ def undistort(xy_distorted: torch.Tensor, dist: torch.Tensor, iterations: int = 
         dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
         x, y = (xd - dx) / radial, (yd - dy) / radial
     xy = torch.stack([x, y], -1)
-    _check_undistorted(xy, xy_distorted, dist, iterations, tolerance)
+    if fisheye is not None and bool(fisheye.any()):
+        xy = torch.where(fisheye[..., None, None], undistort_fisheye(xy_distorted, dist, iterations), xy)
+    _check_undistorted(xy, xy_distorted, dist, iterations, tolerance, fisheye)
     return xy
 
 
+def undistort_fisheye(xy_distorted: torch.Tensor, dist: torch.Tensor, iterations: int = 40) -> torch.Tensor:
+    """Invert :func:`distort_fisheye` (unchecked: :func:`undistort` checks): Newton's method on
+    ``theta (1 + k1 theta^2 + ...) = theta_d`` from ``theta = theta_d``, then ``r = tan(theta)``. A radius the lens
+    cannot reach, or an angle of 90 degrees or more (no point in front of the camera), gives NaN."""
+    k1, k2, k3, k4 = (d[..., None] for d in dist[..., :4].unbind(-1))
+    theta_d = xy_distorted.norm(dim=-1)
+    theta = theta_d.clone()
+    for _ in range(iterations):
+        t2 = theta * theta
+        f = theta * _fisheye_gain(theta, dist) - theta_d
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        theta = theta - f / torch.where(df.abs() > 1e-12, df, torch.full_like(df, 1e-12))
+    theta = torch.where((theta >= 0) & (theta < torch.pi / 2), theta, torch.full_like(theta, float("nan")))
+    small = theta_d < 1e-8
+    scale = torch.where(small, 1 + theta_d * theta_d / 3, torch.tan(theta) / torch.where(small, 1.0, theta_d))
+    return xy_distorted * scale[..., None]
+
+
 def _check_undistorted(xy: torch.Tensor, xy_distorted: torch.Tensor, dist: torch.Tensor, iterations: int,
-                       tolerance: float) -> None:
-    residual = (distort(xy, dist) - xy_distorted).norm(dim=-1)  # (*, N)
+                       tolerance: float, fisheye: torch.Tensor | None = None) -> None:
+    residual = (distort(xy, dist, fisheye) - xy_distorted).norm(dim=-1)  # (*, N)
     failed = ~(residual <= tolerance)  # NaN (a diverged iteration) fails too
     if not bool(failed.any()):
         return
@@ -126,12 +174,17 @@ def _check_undistorted(xy: torch.Tensor, xy_distorted: torch.Tensor, dist: torch
     lens = dist[..., None, :].expand(*residual.shape, 5).reshape(-1, 5)[worst].tolist()
     point = xy_distorted.reshape(-1, 2)[worst].tolist()
     miss = float(residual.reshape(-1)[worst])
-    coefficients = ", ".join(f"{k}={v:.6g}" for k, v in zip(("k1", "k2", "p1", "p2", "k3"), lens, strict=True))
+    is_fisheye = fisheye is not None and bool(fisheye[..., None].expand(residual.shape).reshape(-1)[worst])
+    names = ("k1", "k2", "k3", "k4") if is_fisheye else ("k1", "k2", "p1", "p2", "k3")
+    coefficients = ", ".join(f"{k}={v:.6g}" for k, v in zip(names, lens))
+    why = ("a fisheye camera here sees only points less than 90 degrees off its axis" if is_fisheye
+           else "the lens is too strong for its field of view")
+    missed = f"is missed by {miss:.3g}" if math.isfinite(miss) else "has no inverse"
     raise UndistortError(
-        f"lens distortion ({coefficients}) could not be inverted: after {iterations} iterations the distorted "
-        f"point ({point[0]:.6g}, {point[1]:.6g}) is missed by {miss:.3g} (normalised image units, tolerance "
-        f"{tolerance:g}; {int(failed.sum())} of {failed.numel()} points fail); the lens is too strong for its "
-        f"field of view", miss, lens)
+        f"{'fisheye ' if is_fisheye else ''}lens distortion ({coefficients}) could not be inverted: after "
+        f"{iterations} iterations the distorted point ({point[0]:.6g}, {point[1]:.6g}) {missed} "
+        f"(normalised image units, tolerance {tolerance:g}; {int(failed.sum())} of {failed.numel()} points fail); "
+        f"{why}", miss, lens)
 
 
 def normalised_to_pixels(xy: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -176,8 +229,8 @@ def project_coordinates(points: torch.Tensor, rigs: RigBatch) -> tuple[torch.Ten
     """
     cam = to_camera(points, rigs)  # (B, C, N, 3)
     xy = perspective(cam)
-    if rigs.has_distortion:  # zero coefficients map every finite point to itself: skip the work
-        xy = distort(xy, rigs.dist)
+    if rigs.has_distortion:  # zero coefficients (and no fisheye) map every finite point to itself: skip the work
+        xy = distort(xy, rigs.dist, rigs.fisheye)
     u, v = pixel_coordinates(xy, rigs.K)
     return u, v, cam[..., 2]
 
@@ -213,10 +266,11 @@ def pixel_rays(rig: Rig, camera: int) -> tuple[torch.Tensor, torch.Tensor]:
     xy = pixels_to_normalised(uv, one.K)
     if one.has_distortion:
         try:
-            xy = undistort(xy, one.dist)
+            xy = undistort(xy, one.dist, fisheye=one.fisheye)
         except UndistortError as err:
             focal = float(one.K[0, :2, :2].diagonal().max())
-            raise TorchcapError(f"camera {one.names[0]!r}: {err} (about {err.residual * focal:.3g} px)") from None
+            about = f" (about {err.residual * focal:.3g} px)" if math.isfinite(err.residual) else ""
+            raise TorchcapError(f"camera {one.names[0]!r}: {err}{about}") from None
     d_cam = torch.cat([xy[0], torch.ones(xy.shape[1], 1, dtype=DTYPE)], -1)
     d_world = d_cam @ one.R[0]  # R^T d for each row
     d_world = d_world / d_world.norm(dim=-1, keepdim=True)

@@ -1,4 +1,4 @@
-"""Pinhole cameras with OpenCV lens distortion, held as batched tensors.
+"""Pinhole cameras with OpenCV lens distortion (or OpenCV's fisheye model), held as batched tensors.
 
 Conventions (the one place they are written down)
 -------------------------------------------------
@@ -6,7 +6,12 @@ Conventions (the one place they are written down)
 * Camera axes are OpenCV's: x right, y down, z forward (the optical axis).
 * Projection: ``(x, y) = x_cam[:2] / x_cam[2]``, then distortion with OpenCV's
   ``(k1, k2, p1, p2, k3)``, then ``(u, v, 1) = K @ (x_d, y_d, 1)``
-  (:mod:`torchcap.cameras.projection` implements it, once).
+  (:mod:`torchcap.cameras.projection` implements it, once). A *fisheye* camera
+  (anipose's ``fisheye = true``, OpenCV's ``cv2.fisheye`` model) distorts instead by the
+  angle off its axis: ``theta = atan(r)``, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4
+  + k3 theta^6 + k4 theta^8)``, ``(x_d, y_d) = (theta_d / r) (x, y)``, its ``(k1, k2, k3, k4)``
+  held in the first four entries of ``dist`` (the fifth zero); like every camera here it
+  sees only points in front of it (less than 90 degrees off its axis).
 * Pixel (i, j) covers the unit square centred at u = i, v = j; image ``(H, W)``
   arrays are indexed ``[v, u]``. The pixel a point falls on is
   :func:`~torchcap.cameras.projection.nearest_pixel`: ``floor(u + 0.5), floor(v + 0.5)``.
@@ -38,6 +43,7 @@ class Rig:
         sizes: ``(C, 2)`` integer image sizes ``(width, height)``.
         rvec: optional ``(C, 3)`` Rodrigues vectors of ``R`` as read from a file, kept so
             that writing the rig back reproduces the file's values exactly.
+        fisheye: optional ``(C,)`` booleans, the cameras of OpenCV's fisheye model (None: none).
     """
 
     names: list[str]
@@ -47,9 +53,15 @@ class Rig:
     dist: torch.Tensor
     sizes: torch.Tensor
     rvec: torch.Tensor | None = None
+    fisheye: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.names)
+
+    @property
+    def fisheye_mask(self) -> torch.Tensor:
+        """``(C,)`` booleans: which cameras have the fisheye model."""
+        return torch.zeros(len(self), dtype=torch.bool) if self.fisheye is None else self.fisheye.to(torch.bool)
 
     def __getitem__(self, index) -> Rig:
         if isinstance(index, int):
@@ -60,8 +72,9 @@ class Rig:
             idx = list(index)
         sel = torch.as_tensor(idx, dtype=torch.long)
         rvec = None if self.rvec is None else self.rvec[sel]
+        fisheye = None if self.fisheye is None else self.fisheye[sel]
         return Rig([self.names[i] for i in idx], self.K[sel], self.R[sel], self.t[sel], self.dist[sel],
-                   self.sizes[sel], rvec)
+                   self.sizes[sel], rvec, fisheye)
 
     def __add__(self, other: Rig) -> Rig:
         return Rig(
@@ -72,6 +85,8 @@ class Rig:
             torch.cat([self.dist, other.dist]),
             torch.cat([self.sizes, other.sizes]),
             None if self.rvec is None or other.rvec is None else torch.cat([self.rvec, other.rvec]),
+            None if self.fisheye is None and other.fisheye is None
+            else torch.cat([self.fisheye_mask, other.fisheye_mask]),
         )
 
     def rotation_vectors(self) -> torch.Tensor:
@@ -89,8 +104,9 @@ class Rig:
 
     @property
     def has_distortion(self) -> bool:
-        """Whether any camera has a non-zero distortion coefficient (``rig[c].has_distortion`` for one camera)."""
-        return bool((self.dist != 0).any())
+        """Whether any camera has a non-zero distortion coefficient or the fisheye model (``rig[c].has_distortion``
+        for one camera)."""
+        return bool((self.dist != 0).any()) or bool(self.fisheye_mask.any())
 
     def batch(self) -> RigBatch:
         """This rig as a batch of one."""
@@ -112,6 +128,7 @@ class RigBatch:
     sizes: torch.Tensor  # (B, C, 2) long
     camera_mask: torch.Tensor  # (B, C) bool
     names: list[list[str]] = field(default_factory=list)
+    fisheye: torch.Tensor | None = None  # (B, C) bool, the fisheye cameras (None: none)
 
     def __len__(self) -> int:
         return self.K.shape[0]
@@ -122,8 +139,9 @@ class RigBatch:
 
     @property
     def has_distortion(self) -> bool:
-        """Whether any camera of any rig has a non-zero distortion coefficient (padding has none)."""
-        return bool((self.dist != 0).any())
+        """Whether any camera of any rig has a non-zero distortion coefficient or the fisheye model (padding has
+        neither)."""
+        return bool((self.dist != 0).any()) or (self.fisheye is not None and bool(self.fisheye.any()))
 
     @staticmethod
     def stack(rigs: list[Rig], missing=None) -> RigBatch:
@@ -139,18 +157,21 @@ class RigBatch:
         dist = torch.zeros(b, c_max, 5, dtype=DTYPE)
         sizes = torch.zeros(b, c_max, 2, dtype=torch.long)
         mask = torch.zeros(b, c_max, dtype=torch.bool)
+        fisheye = torch.zeros(b, c_max, dtype=torch.bool)
         for i, rig in enumerate(rigs):
             c = len(rig)
             K[i, :c], R[i, :c], t[i, :c], dist[i, :c] = rig.K, rig.R, rig.t, rig.dist
             sizes[i, :c] = rig.sizes
+            fisheye[i, :c] = rig.fisheye_mask
             mask[i, :c] = True if missing is None else ~torch.as_tensor(missing[i], dtype=torch.bool)[:c]
-        return RigBatch(K, R, t, dist, sizes, mask, [list(r.names) for r in rigs])
+        return RigBatch(K, R, t, dist, sizes, mask, [list(r.names) for r in rigs],
+                        fisheye if bool(fisheye.any()) else None)
 
     def index(self, rows: torch.Tensor) -> RigBatch:
         """Rows ``rows`` (``(B',)`` long) of the batch."""
         names = [self.names[i] for i in rows.tolist()] if self.names else []
         return RigBatch(self.K[rows], self.R[rows], self.t[rows], self.dist[rows], self.sizes[rows],
-                        self.camera_mask[rows], names)
+                        self.camera_mask[rows], names, None if self.fisheye is None else self.fisheye[rows])
 
 
 # --- construction ------------------------------------------------------------------------------

@@ -24,7 +24,7 @@ independent numpy copy of the rule as their own reference).
 :func:`carve` reaches the same sets coarse to fine. A cell (a block of voxels
 of side 2^k) is tested against each camera with a conservative bound: its 8
 corners are projected (pinhole projection of a box is bounded by its corners'
-projections; lens distortion is bounded by interval arithmetic), the nearest
+projections; lens distortion, OpenCV's or its fisheye model, is bounded by interval arithmetic), the nearest
 pixels of every point in the cell then lie in a pixel rectangle, and a
 summed-area table says whether that rectangle is all set or holds no set
 pixel. All set in every camera: every voxel of the cell is inner. No set pixel
@@ -440,7 +440,7 @@ def _prepare(masks: torch.Tensor, rigs: RigBatch) -> _Views:
             if nonempty[a, b]:
                 y, x, hh, ww = int(j0[a, b]), int(i0[a, b]), int(hgt[a, b]), int(wid[a, b])
                 crops[a, b, :hh, :ww] = masks[a, b, y:y + hh, x:x + ww]
-    cameras = RigBatch(rigs.K, rigs.R, rigs.t, rigs.dist, rigs.sizes, rigs.camera_mask)
+    cameras = RigBatch(rigs.K, rigs.R, rigs.t, rigs.dist, rigs.sizes, rigs.camera_mask, fisheye=rigs.fisheye)
     return _Views(cameras, torch.stack([i0, j0], -1), torch.stack([wid, hgt], -1), crops.reshape(-1),
                   summed_area_table(crops).reshape(-1).contiguous(), hc, wc, rigs.has_distortion)
 
@@ -476,6 +476,34 @@ def distort_bounds(x0, x1, y0, y1, dist):
     e0, e1 = _interval_mul(p1, p1, r0 + 2 * yy0, r1 + 2 * yy1)
     f0, f1 = _interval_mul(2 * p2, 2 * p2, xy0, xy1)
     return xr0 + c0 + d0, xr1 + c1 + d1, yr0 + e0 + f0, yr1 + e1 + f1
+
+
+def distort_bounds_fisheye(x0, x1, y0, y1, dist):
+    """Conservative bounds of OpenCV's fisheye distortion over the rectangle ``[x0, x1] x [y0, y1]`` (interval
+    arithmetic): ``(x_d, y_d) = g (x, y)`` with the gain ``g = (atan(r) / r) (1 + k1 theta^2 + ... + k4 theta^8)``,
+    ``theta = atan(r)``, bounded over the rectangle's range of ``r`` (``atan(r) / r`` falls with ``r``, each term
+    is monotone in ``theta^2``), then multiplied into each coordinate's interval.
+
+    All arguments broadcast; ``dist`` has a trailing dimension of 5 (``k1..k4`` first). Returns
+    ``(xd0, xd1, yd0, yd1)``."""
+    xx0, xx1 = _interval_square(x0, x1)
+    yy0, yy1 = _interval_square(y0, y1)
+    r0, r1 = (xx0 + yy0).sqrt(), (xx1 + yy1).sqrt()
+    t0, t1 = torch.atan(r0), torch.atan(r1)
+
+    def quotient(r, t):  # atan(r) / r, 1 at the axis
+        return torch.where(r > 1e-8, t / torch.where(r > 1e-8, r, torch.ones_like(r)), 1 - r * r / 3)
+
+    q0, q1 = quotient(r1, t1), quotient(r0, t0)
+    s0, s1 = t0 * t0, t1 * t1
+    p0, p1 = torch.ones_like(s0), torch.ones_like(s1)
+    for k, power in zip(dist[..., :4].unbind(-1), (1, 2, 3, 4)):
+        a, b = k * s0**power, k * s1**power  # monotone in theta^2 >= 0
+        p0, p1 = p0 + torch.minimum(a, b), p1 + torch.maximum(a, b)
+    g0, g1 = _interval_mul(q0, q1, p0, p1)
+    xd0, xd1 = _interval_mul(x0, x1, g0, g1)
+    yd0, yd1 = _interval_mul(y0, y1, g0, g1)
+    return xd0, xd1, yd0, yd1
 
 
 def _rect_sum(views: _Views, view: torch.Tensor, i0, i1, j0, j1) -> torch.Tensor:
@@ -520,7 +548,11 @@ def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor,
     x, y = cam[..., 0] / safe, cam[..., 1] / safe  # the pinhole image of a box in front is within its corners'
     x0, x1, y0, y1 = x.amin(-1), x.amax(-1), y.amin(-1), y.amax(-1)
     if views.distorted:
-        x0, x1, y0, y1 = distort_bounds(x0, x1, y0, y1, cameras.dist)
+        bounds = distort_bounds(x0, x1, y0, y1, cameras.dist)
+        if cameras.fisheye is not None:
+            wide = distort_bounds_fisheye(x0, x1, y0, y1, cameras.dist)
+            bounds = tuple(torch.where(cameras.fisheye, a, b) for a, b in zip(wide, bounds))
+        x0, x1, y0, y1 = bounds
     K = cameras.K
     fx, skew, cx, fy, cy = K[..., 0, 0], K[..., 0, 1], K[..., 0, 2], K[..., 1, 1], K[..., 1, 2]
     s0, s1 = _interval_mul(skew, skew, y0, y1)

@@ -39,7 +39,7 @@ def floor_points(rig, height: int, width: int) -> tuple[torch.Tensor, torch.Tens
     uv = torch.stack([u, v], -1).reshape(1, -1, 2).expand(len(rig), -1, -1)
     xy = pixels_to_normalised(uv, rig.K.to(torch.float64))
     if rig.has_distortion:
-        xy = undistort(xy, rig.dist.to(torch.float64))
+        xy = undistort(xy, rig.dist.to(torch.float64), fisheye=rig.fisheye)
     rays_cam = torch.cat([xy, torch.ones_like(xy[..., :1])], -1)  # (C, N, 3)
     rays = rays_cam @ rig.R.to(torch.float64)  # world directions (R^T d)
     centres = rig.centres.to(torch.float64)

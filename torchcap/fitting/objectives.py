@@ -192,7 +192,7 @@ class ImprovedLoss(FrameLoss):
 def _cast(rigs, dtype):
     """A :class:`~torchcap.cameras.RigBatch` with its geometry in ``dtype`` (the fit's working precision)."""
     return type(rigs)(rigs.K.to(dtype), rigs.R.to(dtype), rigs.t.to(dtype), rigs.dist.to(dtype), rigs.sizes,
-                      rigs.camera_mask, rigs.names)
+                      rigs.camera_mask, rigs.names, rigs.fisheye)
 
 
 def axis_distance_rows(sk, points: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:

@@ -166,7 +166,8 @@ _TILE_CACHE_SIZE = 64
 def _tiles(rig: Rig, camera: int) -> _CameraTiles:
     """Ray and tile tables of one camera, cached by its calibration values (least recently used out)."""
     key = (tuple(rig.K[camera].flatten().tolist()), tuple(rig.R[camera].flatten().tolist()),
-           tuple(rig.t[camera].tolist()), tuple(rig.dist[camera].tolist()), tuple(rig.sizes[camera].tolist()))
+           tuple(rig.t[camera].tolist()), tuple(rig.dist[camera].tolist()), tuple(rig.sizes[camera].tolist()),
+           bool(rig.fisheye_mask[camera]))
     if key in _TILE_CACHE:
         _TILE_CACHE.move_to_end(key)
         return _TILE_CACHE[key]
