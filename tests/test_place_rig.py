@@ -209,3 +209,22 @@ def test_carving_bounds_hold_the_common_view():
     bounds = coverage.carving_bounds(wall, 0.05)
     assert bounds is not None and bounds[1] < 1.0 < bounds[4] and bounds[3] - bounds[0] > 1.5
     assert coverage.seen_by(wall, torch.tensor([[0.0, 1.0, 1.0]], dtype=torch.float64)).all()
+
+
+def test_view_of_a_render_folder_carves_where_its_cameras_look(studio, tmp_path, capsys):
+    """``torchcap view`` of a lab's render folder takes carve's default bounds: the subject under the lab's
+    cameras is inside them, where the old default (the active area at the origin) left it out."""
+    import argparse
+
+    from torchcap.cli import _view_bounds
+
+    code, _, err = run(capsys, "render", "--motion", "walk", "--rig", studio / "lab.toml", "--place", "rig",
+                       "--frames", "36:38", "--out", tmp_path / "lab", "--quiet")
+    assert code == 0, err
+    _, poses = read_poses(tmp_path / "lab" / "poses.csv")
+    bounds = _view_bounds(argparse.Namespace(bounds=None, voxel=50.0), tmp_path / "lab")
+    root = poses[:, :2]
+    assert bool(((root >= torch.tensor(bounds[:2])) & (root <= torch.tensor(bounds[3:5]))).all())
+    assert not bool(((root >= torch.tensor(STUDIO_BOUNDS[:2])) & (root <= torch.tensor(STUDIO_BOUNDS[3:5]))).all())
+    given = _view_bounds(argparse.Namespace(bounds=[0, 0, 0, 1, 1, 1], voxel=50.0), tmp_path / "lab")
+    assert tuple(given) == (0, 0, 0, 1, 1, 1)

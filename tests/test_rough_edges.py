@@ -468,3 +468,12 @@ def test_motion_or_poses_exactly_one_and_the_body_s_motions(walk_dir, tmp_path, 
             main([str(a) for a in argv])
         assert exit_.value.code == 2
         assert "--motion" in capsys.readouterr().err
+
+
+def test_a_closed_pipe_ends_quietly(walk_dir):
+    """``torchcap carve ... | head -1``: no BrokenPipeError traceback when the reader leaves early."""
+    exe = Path(sys.executable).with_name("torchcap")
+    cmd = (f"'{exe}' carve --calib '{walk_dir / 'calibration.toml'}' --masks '{walk_dir / 'masks'}' --voxel 50 "
+           "--quiet | head -1")
+    result = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True)
+    assert result.stdout.startswith("carving") and "Traceback" not in result.stderr, result.stderr

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 import warnings
@@ -736,12 +737,23 @@ def cmd_view(args: argparse.Namespace) -> int:
     else:
         if args.row:
             raise TorchcapError("--row picks a row of a sweep folder; a render folder has one sequence")
-        seq = sources.render_sequence(folder, args.fitted, args.frames, args.voxel, _bounds(args.bounds))
+        seq = sources.render_sequence(folder, args.fitted, args.frames, args.voxel, _view_bounds(args, folder))
     path = write_page([seq], seq.title, out)
     size = path.stat().st_size
     print(f"wrote {path}: {len(seq.frames)} frame(s) of {seq.title}, {size / 2**20:.1f} MB; open it in a browser "
           "(it works offline)")
     return 0
+
+
+def _view_bounds(args: argparse.Namespace, folder: Path) -> tuple[float, ...]:
+    """``--bounds``, else as carve and capture: the common view of the folder's fixed rig (the active area for a
+    rig that follows the subject, whose per-frame files are in ``calibration/``)."""
+    from torchcap.io import first_rig
+
+    calib = folder / "calibration.toml"
+    if args.bounds is not None or (folder / "calibration").is_dir() or not calib.is_file():
+        return _bounds(args.bounds)
+    return _common_view_bounds(first_rig(calib), str(calib), args.voxel / 1000.0)
 
 
 def _add_view(p) -> None:
@@ -755,7 +767,8 @@ def _add_view(p) -> None:
                    help="voxel size in mm of the hull carved from a render folder's masks (default: 35; a sweep "
                         "row has its own)")
     p.add_argument("--bounds", nargs=6, type=float, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="carving bounds of a render folder in metres (default: the 4 m x 4 m active area)")
+                   help="carving bounds of a render folder in metres (default: as carve, the box its cameras all "
+                        "see; the active area for a rig that follows the subject)")
     p.add_argument("--out", default="view.html", help="the HTML page to write (default: view.html)")
     p.set_defaults(func=cmd_view)
 
@@ -1164,6 +1177,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("torchcap: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of our output left (carve ... | head): stop quietly, as other tools do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # Python's flush at exit would raise again
+        return 141
 
 
 if __name__ == "__main__":
