@@ -380,3 +380,20 @@ def test_ply_export_opens_in_trimesh(tmp_path):
     centres = hull.boundary_centres.numpy()
     assert (lo <= centres.min(0)).all() and (hi >= centres.max(0)).all()
     assert mesh.volume > hull.volume_m3 * 0.8  # outward-facing quads enclose the hull
+
+
+def test_a_view_whose_every_camera_is_missing_carves_nothing():
+    """Missing masks leave their cameras out; with none left nothing was observed: an empty hull, not the grid."""
+    gen = torch.Generator().manual_seed(3)
+    rig = random_rig(gen, 3)
+    masks = random_masks(gen, rig, "full")
+    grid = _random_grid(gen, 0.1)
+    batch = RigBatch.stack([rig, rig], missing=[[True, True, True], [True, False, True]])
+    none_left, one_left = carve(torch.stack([masks, masks]), batch, [grid])
+    assert none_left.inner_voxels == 0 and none_left.boundary_voxels == 0
+    assert one_left.inner_voxels + one_left.boundary_voxels > 0  # one camera still carves its cone
+    from torchcap.carving.carve import _prepare, internal_points  # the exact point test agrees
+
+    views = _prepare(torch.stack([masks, masks]), batch)
+    points = torch.tensor([[[0.0, 0.0, 1.0]] * 2], dtype=DTYPE).expand(2, 2, 3)
+    assert not bool(internal_points(views, torch.tensor([0, 1]), points)[0].any())

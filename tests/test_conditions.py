@@ -421,3 +421,52 @@ def test_render_under_a_condition_records_what_the_sweep_saw(conditions_sweep, t
     assert main(["render", "--motion", "walk", "--rig", "P1", "--conditions", str(out / "c.toml"), "--condition",
                  "nope", "--out", str(tmp_path / "x")]) == 2
     assert "defines no condition 'nope'" in capsys.readouterr().err
+
+
+FAILING = """
+title = "silhouettes eroded away"
+motions = ["walk"]
+rigs = ["P1"]
+voxel_mm = [100]
+frames = "0:3"
+image_size = [128, 128]
+conditions = ["ideal", "gone", "dropped"]
+
+[condition.gone]
+mask_erode_px = 40
+
+[condition.dropped]
+drop = 0.9
+seed = 1
+
+[fit]
+objective = ["paper"]
+tracking = "paper"
+max_iterations = 10
+max_iterations_first = 20
+"""
+
+
+def test_frames_without_a_hull_are_recorded_as_failed_and_the_sweep_goes_on(tmp_path, capsys):
+    """Masks eroded to nothing, or every camera's mask missing: an empty hull (not the whole grid), recorded in
+    results' status, warned about and reported, and no crash or NaN."""
+    import pandas as pd
+
+    from torchcap.cli import main
+    from torchcap.report import write_report
+
+    (tmp_path / "s.toml").write_text(FAILING)
+    code = main(["sweep", str(tmp_path / "s.toml"), "--out", str(tmp_path / "run"), "--quiet", "--no-report"])
+    out, _ = capsys.readouterr()
+    assert code == 0
+    table = pd.read_csv(tmp_path / "run" / "results.csv")
+    assert set(table.loc[table["condition"] == "ideal", "status"]) == {"ok"}
+    assert set(table.loc[table["condition"] == "gone", "status"]) == {"empty hull"}
+    dropped = table[table["condition"].str.startswith("dropped")]
+    assert (dropped["status"] == "empty hull").any()
+    empty = table[table["status"] == "empty hull"]
+    assert (empty["inner_voxels"] == 0).all() and (empty["boundary_voxels"] == 0).all()
+    assert table["posture_error_mm"].notna().all()
+    assert "frames failed (empty hull" in out
+    report = write_report(tmp_path / "run").read_text()
+    assert "## Failed frames" in report and "3 of 3 frames failed" in report

@@ -680,9 +680,9 @@ def _sweep(args: argparse.Namespace, config, store) -> int:
         return 130
     print(f"sweep done in {time.perf_counter() - start:.1f} s")
     _print_summary(table, config.body)
-    from torchcap.report.summary import edge_notes
+    from torchcap.report.summary import edge_notes, failure_notes
 
-    for line in edge_notes(table):
+    for line in edge_notes(table) + failure_notes(table):
         print(f"warning: {line}")
     if not args.no_report:
         t0 = time.perf_counter()

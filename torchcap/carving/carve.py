@@ -5,7 +5,9 @@ The rule (the paper's, section 3.3 and 4.1)
 * A 3D point is *internal* iff in every camera it lies in front (depth > 0) and
   its projection falls on a set pixel: the nearest pixel
   (:func:`torchcap.cameras.nearest_pixel`); a projection outside the image is
-  outside the silhouette. Otherwise it is *external*.
+  outside the silhouette. Otherwise it is *external*. A camera whose mask is missing
+  (``RigBatch.camera_mask``) is left out of "every camera"; a view with no camera left
+  observed nothing, and none of its points is internal (an empty hull, not the whole grid).
 * On the lattice of :mod:`torchcap.carving.grid`, a voxel is *inner* iff its 8
   vertices are internal, *boundary* iff they are neither all internal nor all
   external, *outer* otherwise.
@@ -571,7 +573,8 @@ def classify_cells(views: _Views, view: torch.Tensor, lo_world: torch.Tensor,
     present = cameras.camera_mask
     all_pass = (front & full & (count == area)) | ~present
     all_fail = present & (behind | (front & (empty | (count == 0))))
-    return all_pass.all(-1), all_fail.any(-1)
+    seen = present.any(-1)  # a view whose every camera is missing observed nothing: its hull is empty
+    return all_pass.all(-1) & seen, all_fail.any(-1) | ~seen
 
 
 def internal_points(views: _Views, view: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
@@ -588,7 +591,7 @@ def internal_points(views: _Views, view: torch.Tensor, points: torch.Tensor) -> 
     flat = base + cj.clamp(0, views.Hc - 1) * views.Wc + ci.clamp(0, views.Wc - 1)
     hit = on & views.masks[flat]
     hit = hit | ~cameras.camera_mask[..., None]
-    return hit.all(1)
+    return hit.all(1) & cameras.camera_mask.any(1)[:, None]  # no camera present: nothing is internal
 
 
 def top_level(grid: VoxelGrid, top_cells: int = 4) -> int:

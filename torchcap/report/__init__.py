@@ -23,7 +23,7 @@ from torchcap.bodies import segment_names
 from torchcap.errors import TorchcapError
 from torchcap.fitting.config import FitConfig
 from torchcap.report.paper import ARRANGEMENTS, SOURCES, STATS, published, published_parts
-from torchcap.report.summary import edge_notes, error_column, summary_table, whole_motion
+from torchcap.report.summary import edge_notes, error_column, failure_notes, summary_table, whole_motion
 from torchcap.sweep.config import SweepConfig
 from torchcap.sweep.store import with_condition
 
@@ -166,6 +166,9 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     edges = edge_notes(everything)
     if edges:
         lines += ["## Subjects leaving the views", ""] + [f"- {line}" for line in edges] + [""]
+    failures = failure_notes(everything)
+    if failures:
+        lines += ["## Failed frames", ""] + [f"- {line}" for line in failures] + [""]
     lines += _objectives_section(wide, body.error_column)
     lines += _times_section(wide)
     lines += ["## Against the paper", ""]

@@ -36,6 +36,26 @@ def edge_notes(table: pd.DataFrame) -> list[str]:
     return lines
 
 
+def failure_notes(table: pd.DataFrame) -> list[str]:
+    """One line per (motion, rig, voxel size, condition) with frames whose hull was empty (results' ``status``;
+    none for sweeps older than the column)."""
+    if "status" not in table.columns:
+        return []
+    from torchcap.sweep.store import with_condition
+
+    lines = []
+    frames = with_condition(table).drop_duplicates(["motion", "rig", "voxel_mm", "condition", "frame"])
+    for (motion, rig, voxel, condition), g in frames.groupby(["motion", "rig", "voxel_mm", "condition"], sort=False):
+        failed = g[g["status"] != "ok"]
+        if len(failed):
+            shown = ", ".join(str(f) for f in failed["frame"].tolist()[:8]) + (", ..." if len(failed) > 8 else "")
+            lines.append(f"{motion}, {rig}, {voxel:g} mm{'' if condition == 'ideal' else f' ({condition})'}: "
+                         f"{len(failed)} of {len(g)} frames failed ({failed['status'].iloc[0]}; frames {shown}): "
+                         "nothing was carved, the tracker kept its last posture and took up again at the next "
+                         "hull; those frames' errors count in the means")
+    return lines
+
+
 def whole_motion(body: str, motion: str, frames: int) -> bool:
     """Whether ``frames`` frames are the whole of a built-in motion (the paper's figures are over whole
     sequences of its own motions; a clip from a file has none)."""

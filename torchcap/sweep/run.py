@@ -309,6 +309,16 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     return out
 
 
+#: results' ``status`` of a frame fitted as usual, and of one whose hull is empty (nothing to fit: the tracker
+#: keeps the posture it had, and takes up again at the next frame with a hull)
+OK, EMPTY_HULL = "ok", "empty hull"
+
+
+def frame_status(hull) -> str:
+    """:data:`OK`, or :data:`EMPTY_HULL` for a hull without a voxel."""
+    return EMPTY_HULL if hull.inner_voxels + hull.boundary_voxels == 0 else OK
+
+
 def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms,
           fitted, edges) -> pd.DataFrame:
     """The wide table of one task and objective: result columns, the part errors and the fitted parameters.
@@ -325,7 +335,7 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
         volume = [h.volume_m3 for h in hs]
         table = pd.DataFrame({
             "motion": task.motion, "rig": spec, "n_cameras": len(rigs[(spec, name)][0]), "voxel_mm": voxel,
-            "condition": name, "objective": objective, "frame": frame_ids,
+            "condition": name, "objective": objective, "frame": frame_ids, "status": [frame_status(h) for h in hs],
             "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
             "posture_error_mm": errors["posture_error_mm"].numpy(), "objective_D": fitted["D"][:, b].numpy(),
             "iterations": fitted["iterations"][:, b].numpy(), "recoveries": fitted["recoveries"][:, b].numpy(),

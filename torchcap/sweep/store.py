@@ -30,7 +30,8 @@ from torchcap.sweep.config import SweepConfig
 from torchcap.sweep.plan import Task, frame_count
 
 #: Columns of results.csv every body has, in order (``objective`` names the fitting objective).
-RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame", "volume_ratio",
+RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame", "status",
+                  "volume_ratio",
                   "posture_error_mm",
                   "objective_D", "iterations", "recoveries", "hypotheses", "inner_voxels", "boundary_voxels",
                   "hull_volume_m3", "true_volume_m3", "edge_cameras", "render_ms", "carve_ms", "fit_ms"]
