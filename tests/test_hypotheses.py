@@ -206,3 +206,27 @@ def test_every_pair_of_limb_configurations_is_distinct():
         for limb in make(name).limbs:
             for a, b in itertools.combinations(limb.configurations, 2):
                 assert float((a - b).abs().max()) > 0.2
+
+
+@pytest.mark.parametrize("tracking", ["paper", "hypotheses"])
+def test_a_subject_lost_for_many_frames_is_searched_afresh_when_seen_again(tracking):
+    """Empty hulls over 1.2 m of the walk: the tracker keeps its last posture through them, then searches the
+    next hull as a first frame, facing as it did (from the far posture it took 6 frames, and did not get below
+    95 mm with the paper's tracking)."""
+    from torchcap.cameras import RigBatch
+    from torchcap.carving.carve import carve
+    from torchcap.carving.grid import VoxelGrid
+
+    body, poses, rig, sil, hulls = rendered_walk(42, (0.05,))
+    empty = carve(torch.zeros_like(sil[:1]), RigBatch.stack([rig]), [VoxelGrid.from_bounds(voxel_size=0.05)])[0]
+    assert empty.inner_voxels + empty.boundary_voxels == 0
+    seq = [0, 1, 2] + list(range(3, 36, 3)) + [36, 37, 38]
+
+    def targets():
+        for f in seq:
+            yield make_targets([empty if 3 <= f < 36 else hulls[f]])
+
+    result = capture(body, targets(), 0.0, FitConfig(objective="paper", tracking=tracking))
+    err = body.posture_error(poses[seq], result.poses[:, 0])
+    assert float(err[:3].max()) < 25 and float(err[-3:].max()) < 30, err.tolist()
+    assert torch.isfinite(result.poses).all()

@@ -446,7 +446,10 @@ def track(body, frames, initial, config: FitConfig, size: int, progress=None, se
     """Track ``frames`` (``(rows, targets)`` per frame, rows as in :func:`torchcap.fitting.tracking.capture`).
 
     Args:
-        initial: callable ``(targets, rows) -> (K, R, P)``, the first-frame starts of rows without a hypothesis.
+        initial: callable ``(targets, rows, facing=None) -> (K, R, P)``, the first-frame starts of rows without
+            a hypothesis (``facing``: ``{row: heading}``, radians, in place of the capture's heading). A row whose
+            hull was empty at its last frame is searched afresh, as a first frame, at its next frame with a hull,
+            facing as it did.
         config: a resolved :class:`FitConfig`.
         size: the number of rows ``B``.
         seeds: ``{row: Hypothesis}`` to go on from (an interrupted capture); other rows start at their first frame.
@@ -455,6 +458,7 @@ def track(body, frames, initial, config: FitConfig, size: int, progress=None, se
             only, so a capture continued from those (``seeds``) is the same as one not interrupted.
     """
     hyps: dict[int, list[Hypothesis]] = {r: [h] for r, h in (seeds or {}).items()}
+    lost: dict[int, float] = {}  # rows whose last frame had an empty hull -> the heading they had then
     nodes: dict[int, list[Node]] = {}
     frame_rows: list[torch.Tensor] = []
     kept_targets: deque = deque(maxlen=BACKTRACK_FRAMES + 1)  # (frame, row -> index, targets) of undecided frames
@@ -466,9 +470,14 @@ def track(body, frames, initial, config: FitConfig, size: int, progress=None, se
             local = {r: i for i, r in enumerate(ids)}
             kept_targets.append((t, local, targets))
             found: dict[int, tuple[list[State], int]] = {}
+            counts = targets.counts.tolist()
+            again = [r for r in ids if r in lost and r in hyps and counts[local[r]] > 0]  # a hull again: search
+            for r in again:
+                del hyps[r]
             fresh = [r for r in ids if r not in hyps]
-            if fresh:
-                starts = initial(targets.select(torch.tensor([local[r] for r in fresh])), fresh)
+            if fresh:  # rows found again face as they did when lost
+                starts = initial(targets.select(torch.tensor([local[r] for r in fresh])), fresh,
+                                 {r: lost[r] for r in again})
                 for i, value in _first_frame(body, starts, targets, config, [local[r] for r in fresh]).items():
                     found[ids[i]] = value
             tracked = {r: local[r] for r in ids if r in hyps}
@@ -483,6 +492,10 @@ def track(body, frames, initial, config: FitConfig, size: int, progress=None, se
                 kept = _keep(body, states, config)
                 hyps[r] = [s.hypothesis for s in kept if s.hypothesis is not None]  # _keep gave each one
                 nodes.setdefault(r, []).append(Node(t, kept, steps))
+                if counts[local[r]] == 0:
+                    lost[r] = float(body.heading(kept[0].pose[None])[0])
+                else:
+                    lost.pop(r, None)
             joined = [(r, s) for r, s in joined if any(s is k for k in nodes[r][-1].states)]
             if joined:
                 _backtrack(body, joined, nodes, kept_targets, config)

@@ -102,6 +102,7 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
         return _capture_hypotheses(body, frames, heading, config, progress, previous, before, checkpoint)
     poses, starts, Ds, its, ms = [], [], [], [], []
     held = None if previous is None else torch.arange(previous.shape[0])  # the rows of the frame before
+    lost: set[int] = set()  # rows whose last frame had an empty hull: searched afresh at their next hull
     for t, item in enumerate(frames):
         rows, targets = item if isinstance(item, tuple) else (None, item)
         if rows is None:
@@ -115,8 +116,16 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
             last, earlier = previous[rows], None if before is None else before[rows]
             start = last
         t0 = time.perf_counter()
-        result = fit_candidates(body, _candidates(body, start, last, earlier, config), targets, config,
-                                first=last is None)
+        again = [i for i, r in enumerate(rows.tolist()) if r in lost and int(targets.counts[i]) > 0]
+        if last is None or not again:
+            result = fit_candidates(body, _candidates(body, start, last, earlier, config), targets, config,
+                                    first=last is None)
+        else:
+            result = _refind(body, start, last, earlier, targets, config, again)
+            start = start.clone()
+            start[again] = last[again]  # (the starts reported are the tracked ones)
+        lost = {r for i, r in enumerate(rows.tolist()) if int(targets.counts[i]) == 0} | \
+            (lost - set(rows.tolist()))
         ms.append(1000 * (time.perf_counter() - t0))
         size = len(rows) if previous is None else previous.shape[0]
         frame = {}
@@ -140,6 +149,32 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
                          torch.zeros_like(stacked), torch.ones_like(stacked))
 
 
+def _refind(body, start: torch.Tensor, last: torch.Tensor, earlier, targets: FitTargets, config: FitConfig,
+            again: list[int]) -> FitResult:
+    """One tracked frame where the rows ``again`` (indices among the frame's) had an empty hull at their last
+    frame: those are searched afresh as a first frame (the standing posture at the hull's centroid, facing as
+    their last posture did), the others tracked as usual, in two batches."""
+    n = start.shape[0]
+    fresh = torch.tensor(again)
+    keep = torch.tensor([i for i in range(n) if i not in set(again)], dtype=torch.long)
+    found = fit_candidates(body, _candidates(body, initial_posture(body, targets.select(fresh),
+                                                                   body.heading(last[fresh])), None, None, config),
+                           targets.select(fresh), config, first=True)
+    parts = [(fresh, found)]
+    if len(keep):
+        earlier_kept = None if earlier is None else earlier[keep]
+        parts.append((keep, fit_candidates(body, _candidates(body, start[keep], last[keep], earlier_kept, config),
+                                           targets.select(keep), config)))
+    out = {}
+    for key in ("poses", "objective_D", "iterations", "loss"):
+        first = getattr(parts[0][1], key)
+        merged = torch.zeros((n,) + first.shape[1:], dtype=first.dtype)
+        for index, part in parts:
+            merged[index] = getattr(part, key)
+        out[key] = merged
+    return FitResult(out["poses"], out["objective_D"], out["iterations"], out["loss"])
+
+
 def _capture_hypotheses(body, frames, heading, config: FitConfig, progress, previous, before,
                         checkpoint) -> CaptureResult:
     """:func:`capture` with the multi-hypothesis tracker (:func:`torchcap.fitting.hypotheses.track`)."""
@@ -159,8 +194,11 @@ def _capture_hypotheses(body, frames, heading, config: FitConfig, progress, prev
             held = rows
             yield rows, targets
 
-    def initial(targets, rows):
+    def initial(targets, rows, facing=None):
         h = heading[torch.tensor(rows)] if isinstance(heading, torch.Tensor) else heading
+        if facing:  # rows searched afresh face as they last did
+            h = torch.tensor([facing.get(r, float(h[i]) if isinstance(h, torch.Tensor) else float(h))
+                              for i, r in enumerate(rows)], dtype=torch.float64)
         start = initial_posture(body, targets, h)
         return _candidates(body, start, None, None, config)
 
