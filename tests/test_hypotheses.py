@@ -230,3 +230,37 @@ def test_a_subject_lost_for_many_frames_is_searched_afresh_when_seen_again(track
     err = body.posture_error(poses[seq], result.poses[:, 0])
     assert float(err[:3].max()) < 25 and float(err[-3:].max()) < 30, err.tolist()
     assert torch.isfinite(result.poses).all()
+
+
+@pytest.mark.parametrize("body_name", ["simple", "mesh"])
+def test_temporal_cost_hand_checked_with_finite_gradients(body_name):
+    from torchcap.fitting.optimiser import temporal_cost
+
+    body = make(body_name)
+    poses = body.motion("walk")[:3].to(torch.float64)
+    ends = body(poses).ends
+    weight = torch.tensor([2.0, 3.0, 0.5], dtype=torch.float64)
+    assert torch.equal(temporal_cost(body, poses, ends, weight), torch.zeros(3, dtype=torch.float64))
+    moved = poses.clone()
+    moved[:, 0] += 0.01  # every end point 1 cm along x
+    assert torch.allclose(temporal_cost(body, moved, ends, weight), weight * 1e-4, rtol=1e-9)
+    wild = (torch.rand(5, poses.shape[1], generator=torch.Generator().manual_seed(0), dtype=torch.float64) - 0.5) * 6
+    wild.requires_grad_(True)
+    (grad,) = torch.autograd.grad(temporal_cost(body, wild, ends[:1].expand(5, -1, -1), torch.ones(5)).sum(), wild)
+    assert torch.isfinite(grad).all()
+
+
+def test_a_heavy_temporal_prior_holds_the_fit_at_the_prediction():
+    """``fit`` with a prior: at a huge weight the result's end points stay at the prior's, off the hull's answer;
+    without one it fits the hull."""
+    from torchcap.fitting.optimiser import fit
+
+    body, poses, rig, sil, hulls = rendered_walk(6, (0.05,))
+    targets = make_targets([hulls[5]])
+    prior = poses[5:6].clone()
+    prior[:, 0] += 0.05  # 5 cm off the truth along x
+    config = FitConfig(objective="paper", temporal=1e4)
+    held = fit(body, poses[5:6], targets, config, prior=prior).poses
+    free = fit(body, poses[5:6], targets, FitConfig(objective="paper")).poses
+    assert abs(float(held[0, 0] - prior[0, 0])) < 0.01 and abs(float(held[0, 0] - poses[5, 0])) > 0.04
+    assert abs(float(free[0, 0] - poses[5, 0])) < 0.02

@@ -593,3 +593,13 @@ def test_every_committed_config_loads_and_has_its_report_target():
         load_config(root / "sweeps" / f"{name}.toml")
     for name in plans:
         load_plan(root / "sweeps" / f"{name}.toml")
+
+
+def test_export_names_keep_rigs_of_one_file_name_apart():
+    from torchcap.sweep.run import rig_labels
+
+    labels = rig_labels(["P1+top", "a/calibration.toml", "b/calibration.toml", "lab/studio.toml", "P1", "x/P1.toml"])
+    assert labels["P1+top"] == "P1+top" and labels["lab/studio.toml"] == "studio"
+    assert labels["a/calibration.toml"] == "a_calibration" and labels["b/calibration.toml"] == "b_calibration"
+    assert labels["P1"] == "P1" and labels["x/P1.toml"] == "x_P1"
+    assert len(set(labels.values())) == len(labels)

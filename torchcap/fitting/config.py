@@ -76,6 +76,12 @@ class FitConfig:
     smoothness: float = 1.0
     """Weight of the motion term of the path: a mean squared acceleration of the segment end points of
     (5 cm per frame squared)^2 costs this times the frame's best objective."""
+    temporal: float = 0.0
+    """Weight of the temporal prior, the paper's "dynamic filtering" (0: off). Each tracked frame's fit also
+    minimises, per row, ``temporal`` times its hull centres' count times the mean squared distance (m^2) of the
+    segment axes' end points from the constant-velocity prediction ``2 x[t-1] - x[t-2]`` (the last posture at the
+    second frame): at 1, an end point 1 cm off the prediction costs as a 1 cm mean residual of the hull term.
+    Only the minimisation sees it; the objective compared between starts and hypotheses stays the frame's own."""
     direction: str = "forward"
     """``"forward"`` tracks from frame 0; ``"both"`` starts at the frame whose hull spreads furthest from its
     vertical axis (:func:`torchcap.fitting.tracking.anchor_frame`) and tracks forwards and backwards from there
@@ -115,6 +121,8 @@ class FitConfig:
             raise TorchcapError("lost_fraction must be between 0 and 1")
         if not self.smoothness >= 0:
             raise TorchcapError("smoothness must be zero or positive")
+        if not self.temporal >= 0:
+            raise TorchcapError("temporal must be zero or positive")
         if int(self.window) < 0:
             raise TorchcapError("window must be 0 (the whole sequence) or a number of frames")
         for name in ("containment_weight", "containment_huber_m", "containment_band_px"):

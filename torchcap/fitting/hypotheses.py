@@ -226,11 +226,12 @@ def lost_limbs(outside: torch.Tensor, unexplained: torch.Tensor, history: list[d
 
 
 def _fit_states(body, starts: list[torch.Tensor], rows: list[int], targets: FitTargets, config: FitConfig,
-                first: bool = False) -> tuple[list[State], list[int]]:
+                first: bool = False, priors: list[torch.Tensor] | None = None) -> tuple[list[State], list[int]]:
     """Fit ``starts`` (one ``(P,)`` each) against the targets' rows ``rows`` in one batch: a state and its
-    step count per start."""
+    step count per start (``priors``: each start's temporal prior posture, :attr:`FitConfig.temporal`)."""
     init = torch.stack(starts)
-    result = fit(body, init, targets.select(torch.tensor(rows, dtype=torch.long)), config, first=first)
+    result = fit(body, init, targets.select(torch.tensor(rows, dtype=torch.long)), config, first=first,
+                 prior=None if priors is None else torch.stack(priors))
     states = [State(result.poses[i], init[i], float(result.loss[i]), float(result.objective_D[i]))
               for i in range(len(init))]
     return states, result.iterations.tolist()
@@ -292,17 +293,19 @@ def _track_frame(body, hyps: dict[int, list[Hypothesis]], targets: FitTargets, c
     """Fit every hypothesis of the rows ``local`` (row -> index into ``targets``) from its last posture and,
     with ``predict``, its prediction (both fits are states: :func:`_keep` merges them where they agree).
     Row -> (states, steps)."""
-    starts, rows, owners = [], [], []
+    starts, rows, owners, priors = [], [], [], []
     for r, i in local.items():
         for h in hyps[r]:
+            predicted = h.pose if h.before is None else body.clamp(2 * h.pose - h.before)
             candidates = [h.pose]
             if config.predict and h.before is not None:
-                candidates.append(body.clamp(2 * h.pose - h.before))
+                candidates.append(predicted)
             for c in candidates:
                 starts.append(c)
                 rows.append(i)
                 owners.append((r, h))
-    fitted, steps = _fit_states(body, starts, rows, targets, config)
+                priors.append(predicted)  # the temporal prior (FitConfig.temporal) pulls towards the hypothesis' pace
+    fitted, steps = _fit_states(body, starts, rows, targets, config, priors=priors if config.temporal > 0 else None)
     out: dict[int, tuple[list[State], int]] = {r: ([], 0) for r in local}
     for s, (r, h), n in zip(fitted, owners, steps):  # both fits stay: the prediction may find another folding
         s.hypothesis, s.recovered_at = h, h.recovered_at

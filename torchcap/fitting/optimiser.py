@@ -49,13 +49,20 @@ def deterministic():
 
 
 def fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig = FitConfig(),
-        first: bool = False) -> FitResult:
+        first: bool = False, prior: torch.Tensor | None = None) -> FitResult:
     """Fit ``B`` rows at once with Adam (see :func:`_fit`); deterministic (:func:`deterministic`)."""
     with deterministic():
-        return _fit(body, init, targets, config, first)
+        return _fit(body, init, targets, config, first, prior)
 
 
-def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first: bool) -> FitResult:
+def temporal_cost(body, poses: torch.Tensor, prior_ends: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``(R,)`` the temporal prior (:attr:`FitConfig.temporal`): ``weight`` ``(R,)`` times the mean squared distance
+    of the segment axes' end points of ``poses`` ``(R, P)`` from ``prior_ends`` ``(R, J, 3)``."""
+    return weight * (body(poses).ends - prior_ends).pow(2).sum(-1).mean(-1)
+
+
+def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first: bool,
+         prior: torch.Tensor | None = None) -> FitResult:
     """Fit ``B`` rows at once with Adam.
 
     Args:
@@ -63,6 +70,8 @@ def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first
         targets: the rows' hulls (and silhouettes for objectives that need them).
         first: a start far from the answer (the first frame): a coarse stage at ``lr_first``
             up to ``max_iterations_first`` steps, then the tracking stage.
+        prior: ``(B, P)`` each row's predicted posture, pulled towards with ``config.temporal`` in the tracking
+            stage (None or ``temporal = 0``: no prior).
 
     Returns:
         :class:`FitResult` with each row's best posture.
@@ -81,21 +90,28 @@ def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first
         coarse.surface.search_densely()
         stages.append((coarse, config.lr_first, config.max_iterations_first))
     stages.append((objective, config.lr, config.max_iterations))
-    for stage_objective, lr, cap in stages:
-        poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config)
+    pull = None
+    if prior is not None and config.temporal > 0:
+        with torch.no_grad():
+            pull = (body(prior.to(config.dtype)).ends, config.temporal * targets.counts.to(config.dtype))
+    for k, (stage_objective, lr, cap) in enumerate(stages):
+        tracking_stage = k == len(stages) - 1
+        poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config,
+                             pull if tracking_stage else None)
         iterations += steps
     with torch.no_grad():
         final_loss, D = objective.final(poses)
     return FitResult(poses.to(torch.float64), D.to(torch.float64), iterations, final_loss.to(torch.float64))
 
 
-def _adam(body, objective, start, active, lr, cap, config):
+def _adam(body, objective, start, active, lr, cap, config, pull=None):
     """One Adam stage with per-row stopping; returns each row's best posture and its step count.
 
     A row stops once its objective has not fallen below ``(1 - rel_tol)`` times its best
     value for ``patience`` consecutive steps; stopped rows keep their best posture, and the
     objective is only evaluated for the rows still running (a batch costs the sum of its
-    rows' steps, not its rows times the slowest row's).
+    rows' steps, not its rows times the slowest row's). ``pull``: the temporal prior's end points ``(B, J, 3)``
+    and weights ``(B,)`` (:func:`temporal_cost`), added to the objective minimised.
     """
     dt = config.dtype
     params = start.clone().requires_grad_(True)
@@ -123,6 +139,8 @@ def _adam(body, objective, start, active, lr, cap, config):
             evaluated = idx
         everyone = len(idx) == rows
         loss = running(params if everyone else params[idx])  # (R,)
+        if pull is not None:
+            loss = loss + temporal_cost(body, params if everyone else params[idx], pull[0][idx], pull[1][idx])
         if everyone:
             current = loss.detach()
         else:
@@ -148,15 +166,17 @@ def _adam(body, objective, start, active, lr, cap, config):
 
 
 def fit_candidates(body, starts: torch.Tensor, targets: FitTargets, config: FitConfig = FitConfig(),
-                   first: bool = False) -> FitResult:
-    """Fit every row from ``K`` starts ``(K, B, P)`` in one batch and keep, per row, the lowest objective.
+                   first: bool = False, prior: torch.Tensor | None = None) -> FitResult:
+    """Fit every row from ``K`` starts ``(K, B, P)`` in one batch and keep, per row, the lowest objective
+    (``prior`` ``(B, P)``: each row's, for every start, as :func:`fit`).
 
     ``iterations`` counts the steps of all of a row's candidates (its cost).
     """
     k, b = starts.shape[:2]
     if k == 1:
-        return fit(body, starts[0], targets, config, first=first)
-    result = fit(body, starts.reshape(k * b, -1), repeat_targets(targets, k), config, first=first)
+        return fit(body, starts[0], targets, config, first=first, prior=prior)
+    result = fit(body, starts.reshape(k * b, -1), repeat_targets(targets, k), config, first=first,
+                 prior=None if prior is None else prior.repeat(k, 1))
     best = result.loss.reshape(k, b).argmin(0)  # (B,)
     rows = best * b + torch.arange(b)
     return FitResult(result.poses[rows], result.objective_D[rows], result.iterations.reshape(k, b).sum(0),

@@ -119,7 +119,7 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
         again = [i for i, r in enumerate(rows.tolist()) if r in lost and int(targets.counts[i]) > 0]
         if last is None or not again:
             result = fit_candidates(body, _candidates(body, start, last, earlier, config), targets, config,
-                                    first=last is None)
+                                    first=last is None, prior=_prediction(body, last, earlier))
         else:
             result = _refind(body, start, last, earlier, targets, config, again)
             start = start.clone()
@@ -149,6 +149,14 @@ def capture(body, frames, heading, config: FitConfig = FitConfig(), progress=Non
                          torch.zeros_like(stacked), torch.ones_like(stacked))
 
 
+def _prediction(body, last: torch.Tensor | None, earlier: torch.Tensor | None) -> torch.Tensor | None:
+    """``(B, P)`` the temporal prior's posture: the constant-velocity prediction, or the last posture at the second
+    frame; None at the first."""
+    if last is None:
+        return None
+    return last if earlier is None else body.clamp(2 * last - earlier)
+
+
 def _refind(body, start: torch.Tensor, last: torch.Tensor, earlier, targets: FitTargets, config: FitConfig,
             again: list[int]) -> FitResult:
     """One tracked frame where the rows ``again`` (indices among the frame's) had an empty hull at their last
@@ -164,7 +172,8 @@ def _refind(body, start: torch.Tensor, last: torch.Tensor, earlier, targets: Fit
     if len(keep):
         earlier_kept = None if earlier is None else earlier[keep]
         parts.append((keep, fit_candidates(body, _candidates(body, start[keep], last[keep], earlier_kept, config),
-                                           targets.select(keep), config)))
+                                           targets.select(keep), config,
+                                           prior=_prediction(body, last[keep], earlier_kept))))
     out = {}
     for key in ("poses", "objective_D", "iterations", "loss"):
         first = getattr(parts[0][1], key)

@@ -415,6 +415,15 @@ def _run(config: SweepConfig, store: Store | None, scheduler, workers, progress:
     return _ordered(pd.concat(finished, ignore_index=True), config)
 
 
+def rig_labels(rigs: list[str]) -> dict[str, str]:
+    """A file-name label per rig: a preset's name; a calibration path's file name without its suffix, or, where two
+    paths share one (``a/calibration.toml``, ``b/calibration.toml``), the path with ``/`` as ``_`` and no suffix."""
+    stems = {r: Path(r).stem if _is_path(r) else r for r in rigs}
+    twice = {v for v in stems.values() if list(stems.values()).count(v) > 1}
+    return {r: (str(Path(r).with_suffix("")).replace("/", "_").replace("\\", "_").strip("_.") if stems[r] in twice
+                else stems[r]) for r in rigs}
+
+
 def export_rows(config: SweepConfig, table: pd.DataFrame, folder: Path) -> list[Path]:
     """Write each row's fitted motion of a finished table in the formats of ``[run] export`` (one file per motion,
     rig, voxel, condition and objective, at the motion's rate); the files written."""
@@ -430,12 +439,12 @@ def export_rows(config: SweepConfig, table: pd.DataFrame, folder: Path) -> list[
     written = []
     every = (parse_frames(config.frames) or slice(None)).step or 1  # frames = "0:40:2" keeps every second frame
     keys = ["motion", "rig", "voxel_mm", "condition", "objective"]
+    labels = rig_labels([str(r) for r in dict.fromkeys(table["rig"])])
     for (motion, rig, voxel, condition, objective), rows in table.groupby(keys, sort=False):
         source = config.motion(motion)
         fps = (source.fps if isinstance(source, MotionSpec) else DEFAULT_FPS) / every
         poses = torch.tensor(rows.sort_values("frame")[body.parameter_names()].to_numpy(), dtype=torch.float64)
-        stem = "-".join([motion, Path(str(rig)).stem if _is_path(rig) else rig, f"{float(voxel):g}mm", condition,
-                         objective])
+        stem = "-".join([motion, labels[str(rig)], f"{float(voxel):g}mm", condition, objective])
         for suffix in config.export:
             path = folder / f"{stem}.{suffix}"
             write(body, poses, fps, path)
