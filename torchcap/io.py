@@ -122,7 +122,7 @@ class MaskFiles:
         return torch.tensor([[f not in self.files[c] for c in cameras] for f in frames], dtype=torch.bool)
 
 
-def _camera_files(folder: Path) -> tuple[dict[int, Path], list[tuple[Path, str]]]:
+def camera_files(folder: Path) -> tuple[dict[int, Path], list[tuple[Path, str]]]:
     """One camera folder's masks by frame number, and the files skipped with the reason."""
     suffixes = image_suffixes()
     files: dict[int, Path] = {}
@@ -163,7 +163,7 @@ def find_masks(masks_dir: str | Path, rig: Rig) -> MaskFiles:
         raise TorchcapError(f"mask folder(s) {', '.join(extra)} in {masks_dir} have no camera in the calibration")
     files, skipped = {}, []
     for name in rig.names:
-        files[name], left_out = _camera_files(masks_dir / name)
+        files[name], left_out = camera_files(masks_dir / name)
         skipped += left_out
     if not any(files.values()):
         raise TorchcapError(f"the camera folders of {masks_dir} hold no masks (image files named by frame number)")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from scipy import ndimage
 
@@ -92,11 +91,10 @@ def shade_camera(vertices: torch.Tensor, faces: torch.Tensor, albedo: torch.Tens
     image = torch.zeros(h, w, 3, dtype=DTYPE)
     covered = face >= 0
     image[covered] = colour[face[covered]]
-    sil = silhouette.numpy()
-    gaps = sil & ~covered.numpy()
-    if gaps.any() and covered.any():  # inscribed mesh: take the nearest covered pixel's colour
+    gaps = silhouette & ~covered
+    if bool(gaps.any()) and bool(covered.any()):  # inscribed mesh: take the nearest covered pixel's colour
         _, (jj, ii) = ndimage.distance_transform_edt(~covered.numpy(), return_indices=True)
-        image[torch.from_numpy(gaps)] = image[torch.from_numpy(jj[gaps]), torch.from_numpy(ii[gaps])]
-    image[~torch.from_numpy(np.asarray(sil))] = 0
+        image[gaps] = image[torch.from_numpy(jj)[gaps], torch.from_numpy(ii)[gaps]]
+    image[~silhouette] = 0
     return image
 

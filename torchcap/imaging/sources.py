@@ -94,7 +94,7 @@ def find_images(folder: str | Path) -> dict[str, CameraImages]:
     Raises:
         TorchcapError: no such folder, nothing in it, a camera with both a folder and a video, badly named files.
     """
-    from torchcap.io import _camera_files
+    from torchcap.io import camera_files
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -102,7 +102,7 @@ def find_images(folder: str | Path) -> dict[str, CameraImages]:
     cameras: dict[str, CameraImages] = {}
     for entry in sorted(folder.iterdir()):
         if entry.is_dir():
-            files, _ = _camera_files(entry)
+            files, _ = camera_files(entry)
             if files:
                 cameras[entry.name] = CameraImages(entry.name, files=files)
         elif entry.suffix.lower() in VIDEO_SUFFIXES:

@@ -94,8 +94,9 @@ def run_chain(out: Path, frames: str | None, size: tuple[int, int], quiet: bool 
 
 def rotation_deg(a: torch.Tensor, b: torch.Tensor) -> float:
     """The angle (degrees) of the rotation between two rotation matrices ``(3, 3)``."""
-    c = ((a.T @ b).trace() - 1) / 2
-    return math.degrees(math.acos(float(c.clamp(-1, 1))))
+    from torchcap.rotations import matrix_to_rodrigues
+
+    return math.degrees(float(matrix_to_rodrigues(a.T @ b).norm()))
 
 
 def calibration_errors(true_path: Path, estimated_path: Path) -> list[dict]:
