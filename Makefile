@@ -39,9 +39,9 @@ bench: $(STAMP)
 	$(BIN)/torchcap bench all --out reports/bench.md
 
 # The paper reproduced: each sweep config's results and report, recomputed from scratch into reports/<name>/.
-REPORTS := table1 table1-paper-tracking table3 table3-paper-tracking arrangements objectives table4-7 conditions
+REPORTS := table1 table1-paper-tracking table3 table3-paper-tracking arrangements objectives table4-7 conditions subjects
 # sweeps with enough batches to spread over two worker processes (a local Dask cluster; the same numbers)
-PARALLEL := table4-7 conditions
+PARALLEL := table4-7 conditions subjects
 # studio plans (torchcap plan), on two worker processes; plan3-check also measures how well the screen ranks rigs
 PLANS := plan3 plan4 plan3-check
 CHECKED := plan3-check

@@ -197,11 +197,12 @@ def test_capture_with_prediction_tracks_at_least_as_well(walk):
 
 def test_no_fit_reads_the_true_posture(tmp_path, capsys):
     """Guard: the fitting API takes no true posture, and the capture command ignores poses.csv."""
-    from torchcap.fitting import hypotheses
+    from torchcap.fitting import hypotheses, shape
     from torchcap.fitting.tracking import anchor_frame
 
     for fn in (fit, fit_candidates, capture, initial_posture, make_targets, hypotheses.track, hypotheses.best_path,
-               hypotheses.limb_evidence, hypotheses.lost_limbs, anchor_frame):
+               hypotheses.limb_evidence, hypotheses.lost_limbs, anchor_frame, shape.fit_shape, shape.spread_frames,
+               shape.capture_estimating_shape):
         params = set(inspect.signature(fn).parameters)
         assert not params & {"true_poses", "truth", "poses_true", "gt"}
     layout = tmp_path / "walk"
@@ -209,13 +210,14 @@ def test_no_fit_reads_the_true_posture(tmp_path, capsys):
     argv = ["capture", "--calib", str(layout / "calibration.toml"), "--masks", str(layout / "masks"), "--voxel", "50",
             "--heading", "0", "--quiet"]
     trackers = (["--tracking", "hypotheses"], ["--tracking", "hypotheses", "--direction", "both"],
-                ["--tracking", "paper"])
+                ["--tracking", "paper"], ["--estimate-shape"])
     for k, tracking in enumerate(trackers):
         assert main(argv + tracking + ["--out", str(tmp_path / f"a{k}.csv")]) == 0
     (layout / "poses.csv").write_text("garbage\n")  # a fit reading the truth would now fail or change
     for k, tracking in enumerate(trackers):
         assert main(argv + tracking + ["--out", str(tmp_path / f"b{k}.csv")]) == 0
         assert (tmp_path / f"a{k}.csv").read_text() == (tmp_path / f"b{k}.csv").read_text()
+    assert (tmp_path / "a3-shape.csv").read_text() == (tmp_path / "b3-shape.csv").read_text()  # and reproducible
     assert main(argv + ["--out", str(tmp_path / "a.csv")]) == 0  # the default: multi-hypothesis tracking
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "a0.csv").read_text()
     frames, fitted = read_poses(tmp_path / "a.csv")

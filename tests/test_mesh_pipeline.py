@@ -142,9 +142,9 @@ def test_sweep_with_the_mesh_body(tmp_path):
     assert len(results) == 4 and results["vertex_error_mm"].between(0.5, 80).all()
     assert (results["volume_ratio"] > 1).all()
     parts = pd.read_csv(tmp_path / "out" / "parts.csv")
-    assert list(parts.columns[7:]) == list(segment_names("mesh"))
+    assert list(parts.columns[9:]) == list(segment_names("mesh"))
     poses = pd.read_csv(tmp_path / "out" / "poses.csv")
-    assert list(poses.columns[7:]) == parameter_names("mesh")
+    assert list(poses.columns[9:]) == parameter_names("mesh")
     assert np.isfinite(table["vertex_error_mm"]).all()
     from torchcap.report import write_report
 

@@ -280,7 +280,7 @@ def test_plan_batches_rows_of_a_motion():
     tasks = plan(config)
     assert [(t.motion, len(t.groups), t.objectives) for t in tasks] == [
         ("walk", 4, ("paper", "improved")), ("run", 4, ("paper", "improved"))]
-    done = {("walk", "P1", 50.0, "ideal", "paper")}
+    done = {("walk", "nominal", "P1", 50.0, "ideal", "paper")}
     assert [(t.motion, len(t.groups), t.objectives) for t in plan(config, done)] == [
         ("walk", 3, ("paper",)), ("walk", 4, ("improved",)), ("run", 4, ("paper", "improved"))]
     one = parse_config({"motions": ["walk"], "rigs": ["P1", "P1+top"], "voxel_mm": [50, 35],

@@ -413,6 +413,47 @@ def bench_masks(repeats: int = 3, frames: int = 24) -> str:
     return "\n".join(lines + rows)
 
 
+def bench_shape(repeats: int = 2, frames: int = 42, seed: int = 3) -> str:
+    """What estimating the shape adds to a capture: random subject ``seed`` walking (its first ``frames`` frames: all),
+    P1+top, 35 mm, improved objective, one row; the capture with the subject's true shape and the capture
+    estimating it from the nominal dummy (:func:`torchcap.fitting.shape.capture_estimating_shape`), alternated in
+    the same run; medians, and the estimate's parts (first guess, tracking with it, joint fit, refit)."""
+    from torchcap.bodies.shape import random_shape
+    from torchcap.bodies.simple.model import SHAPE
+    from torchcap.fitting import FitConfig, capture, make_targets
+    from torchcap.fitting.shape import capture_estimating_shape
+
+    subject = SimpleDummy(random_shape(SHAPE, seed))
+    poses = subject.motion("walk")[:frames]
+    rig = preset("P1+top")
+    masks = subject.render(poses, rig)
+    grid = VoxelGrid.from_bounds(voxel_size=0.035)
+    hulls = carve(masks, RigBatch.stack([rig] * frames), [grid])
+    targets = [make_targets([h], masks[f:f + 1], rig.batch(), [0]) for f, h in enumerate(hulls)]
+    config = FitConfig(objective="improved")
+
+    def frames_again():
+        return ((torch.zeros(1, dtype=torch.long), t) for t in targets)
+
+    known, estimated, parts = [], [], []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        capture(subject, iter(targets), 0.0, config)
+        known.append(1000 * (time.perf_counter() - start) / frames)
+        start = time.perf_counter()
+        out = capture_estimating_shape(SimpleDummy(), frames_again, 0.0, config)
+        estimated.append(1000 * (time.perf_counter() - start) / frames)
+        parts.append(out.timings)
+    part = {k: statistics.median(p[k] for p in parts) / frames for k in parts[0]}
+    a, b = statistics.median(known), statistics.median(estimated)
+    return "\n".join([
+        f"| capture of one row (walk, first {frames} frames, P1+top, 35 mm, improved) | ms per frame |",
+        "| --- | --- |", f"| the subject's true shape | {a:.0f} |", f"| estimating the shape | {b:.0f} |",
+        f"| of which: first guess / tracking with it / joint fit / tracking with the estimate | {part['guess']:.0f} / "
+        f"{part['guess_tracking']:.0f} / {part['joint']:.0f} / {part['tracking']:.0f} |",
+        f"| estimate against true shape | {b / a - 1:+.0%} |"])
+
+
 def write_report(sections: dict[str, str], path: Path) -> None:
     """Write (or update) ``reports/bench.md`` with one section per benchmark: ``sections`` maps a title
     (``"fit (x86_64, ...)"``) to its text, and replaces the section of the same benchmark (the title's first
@@ -443,4 +484,5 @@ def write_report(sections: dict[str, str], path: Path) -> None:
 
 
 BENCHES = {"render": bench_render, "carve": bench_carve, "fit": bench_fit, "mesh": bench_mesh,
-           "kernels": bench_kernels, "commands": bench_commands, "motions": bench_motions, "masks": bench_masks}
+           "kernels": bench_kernels, "commands": bench_commands, "motions": bench_motions, "masks": bench_masks,
+           "shape": bench_shape}

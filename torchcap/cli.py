@@ -537,6 +537,8 @@ def cmd_capture(args: argparse.Namespace) -> int:
             else:
                 yield make_targets([hull], connected=connected)
 
+    if args.estimate_shape:
+        return _capture_estimating_shape(args, body, targets, frames, config, out, rig0, edges)
     # rows are written as frames finish: an error later loses nothing
     with out.open("w") as handle, bar(len(frames), "capture", not args.quiet) as shown:
         handle.write(",".join(["frame"] + parameter_names(args.body)) + "\n")
@@ -562,6 +564,46 @@ def cmd_capture(args: argparse.Namespace) -> int:
     return 0
 
 
+def _capture_estimating_shape(args, body, targets, frames, config, out, rig0, edges) -> int:
+    """``capture --estimate-shape``: the subject's dimensions estimated from the sequence (the frames are read once
+    per pass), the postures written once refitted with them, the dimensions to ``OUT-shape.csv``."""
+    import math
+
+    import torch
+
+    from torchcap.bodies import parameter_names
+    from torchcap.cameras.coverage import edge_warnings
+    from torchcap.fitting.shape import capture_estimating_shape
+
+    if body.shape_layout is None or not body.estimates_shape:
+        raise TorchcapError(f"the {args.body} body cannot estimate its shape (--estimate-shape takes --body simple)")
+
+    def frames_again():
+        edges.clear()
+        for t in targets():
+            yield torch.zeros(1, dtype=torch.long), t
+
+    result = capture_estimating_shape(body, frames_again, math.radians(args.heading), config)
+    with out.open("w") as handle:
+        handle.write(",".join(["frame"] + parameter_names(args.body)) + "\n")
+        for t, frame in enumerate(frames):
+            handle.write(",".join([str(frame)] + [f"{v:.9g}" for v in result.poses[t, 0].tolist()]) + "\n")
+    shape_out = out.with_name(out.stem + "-shape.csv")
+    layout = body.shape_layout
+    with shape_out.open("w") as handle:
+        handle.write("dimension,nominal_m,estimated_m\n")
+        for name, nominal, value in zip(layout.names, layout.nominal, result.shapes[0].tolist()):
+            handle.write(f"{name},{nominal:.6g},{value:.6g}\n")
+    stature = float(layout.stature(result.shapes[0]))
+    print(f"captured {len(frames)} frames with objective {args.objective} at {args.voxel:g} mm estimating the "
+          f"subject's shape ({stature:.3f} m tall; frames {', '.join(str(frames[t]) for t in result.chosen[0])} "
+          f"fitted with it): {sum(result.fit_ms) / len(frames):.0f} ms per frame, of which "
+          f"{result.estimate_ms / len(frames):.0f} ms the estimate; wrote {out} and {shape_out}")
+    for line in edge_warnings(rig0.names, torch.cat(edges)):
+        print(line)
+    return 0
+
+
 def _add_capture(p) -> None:
     from torchcap.fitting import objective_names
     from torchcap.fitting.config import DIRECTIONS, TRACKERS
@@ -580,6 +622,9 @@ def _add_capture(p) -> None:
                         "(default: forward)")
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
+    p.add_argument("--estimate-shape", action="store_true",
+                   help="estimate the subject's dimensions from the sequence (the simple body; frames are read "
+                        "several times and written at the end) and write them to OUT-shape.csv")
     _add_body_argument(p)
     p.add_argument("--quiet", action="store_true", help="do not print a line per fitted frame, no progress bar")
     p.set_defaults(func=cmd_capture)
@@ -634,10 +679,11 @@ def _print_summary(table, body: str) -> None:
     if summary.empty:
         print("no results")
         return
-    columns = ["motion", "rig", "voxel_mm", "condition", "objective", "frames", "mean", "std", "min", "max",
-               "paper_mean", "volume_ratio", "iterations", "fit_ms"]
-    if (summary["condition"] == "ideal").all():
-        columns.remove("condition")
+    columns = ["motion", "subject", "rig", "voxel_mm", "condition", "objective", "shape", "frames", "mean", "std",
+               "min", "max", "paper_mean", "volume_ratio", "iterations", "fit_ms"]
+    for column, plain in (("condition", "ideal"), ("subject", "nominal"), ("shape", "nominal")):
+        if (summary[column] == plain).all():
+            columns.remove(column)
     shown = summary[columns]
     shown = shown.rename(columns={"paper_mean": "paper", "fit_ms": "fit ms"})
     shown["voxel_mm"] = shown["voxel_mm"].map(lambda v: f"{v:g}")
@@ -668,9 +714,12 @@ def _sweep(args: argparse.Namespace, config, store) -> int:
     tasks = plan(config, done)
     rows = sum(len(t.groups) * len(t.objectives) for t in tasks)
     axes = f" x {len(config.conditions)} condition(s)" if config.conditions != ("ideal",) else ""
+    if len(config.subjects) > 1 or config.subjects[0][0] != "nominal":
+        axes = f" x {len(config.subjects)} subject(s)" + axes
+    shapes = f" x {len(config.shapes)} shape(s)" if config.shapes != ("nominal",) else ""
     print(f"sweep {args.config}: {len(config.motions)} motion(s) x {len(config.rigs)} rig(s) x {len(config.voxel_mm)} "
-          f"voxel size(s){axes} x {len(config.objectives)} objective(s); {len(done)} finished, {rows} to run in "
-          f"{len(tasks)} batch(es); results in {args.out}", flush=True)
+          f"voxel size(s){axes} x {len(config.objectives)} objective(s){shapes}; {len(done)} finished, {rows} to run "
+          f"in {len(tasks)} batch(es); results in {args.out}", flush=True)
     start = time.perf_counter()
     try:
         table = run(config, args.out, scheduler=args.scheduler, workers=args.workers, progress=not args.quiet)
@@ -711,8 +760,11 @@ def cmd_report(args: argparse.Namespace) -> int:
 
         print(f"wrote {write_plan_report(args.dir)}")
         return 0
+    views = Path(args.dir) / "views.html"
+    before = views.stat().st_mtime_ns if views.is_file() else None
     path = write_report(args.dir, views=not args.no_views)
-    print(f"wrote {path}" + ("" if args.no_views else f" and {path.with_name('views.html')}"))
+    fresh = views.is_file() and views.stat().st_mtime_ns != before  # (no page for rows a body cannot draw)
+    print(f"wrote {path}" + (f" and {views}" if fresh else ""))
     return 0
 
 

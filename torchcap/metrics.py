@@ -42,17 +42,20 @@ def mean_axis_distance(s1: torch.Tensor, e1: torch.Tensor, s2: torch.Tensor, e2:
     return torch.where(moving, integral, a.norm(dim=-1))
 
 
-def part_errors(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
-    """Per-segment reconstruction errors ``(T, J)`` in mm for postures ``(T, P)`` of any body."""
+def part_errors(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+                fitted_body: Body | None = None) -> torch.Tensor:
+    """Per-segment reconstruction errors ``(T, J)`` in mm for postures ``(T, P)`` of any body; the fitted postures
+    posed on ``fitted_body`` (the shape the fit used; None: ``body``, the subject's)."""
     a = body(true_poses.to(torch.float64))
-    b = body(fitted_poses.to(torch.float64))
+    b = (fitted_body or body)(fitted_poses.to(torch.float64))
     return 1000.0 * mean_axis_distance(a.starts, a.ends, b.starts, b.ends)
 
 
-def posture_error(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
-    """The paper's posture error ``(T,)`` in mm: segment errors weighted by segment length."""
+def posture_error(body: Body, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+                  fitted_body: Body | None = None) -> torch.Tensor:
+    """The paper's posture error ``(T,)`` in mm: segment errors weighted by the subject's segment lengths."""
     lengths = body.lengths.to(torch.float64)
-    return (part_errors(body, true_poses, fitted_poses) * lengths).sum(-1) / lengths.sum()
+    return (part_errors(body, true_poses, fitted_poses, fitted_body) * lengths).sum(-1) / lengths.sum()
 
 
 def summary(errors: torch.Tensor) -> dict[str, float]:

@@ -30,9 +30,12 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, fields
-from typing import ClassVar, Self
+from typing import TYPE_CHECKING, ClassVar, Self
 
 import torch
+
+if TYPE_CHECKING:
+    from torchcap.bodies.shape import ShapeLayout
 
 
 @dataclass(frozen=True)
@@ -111,6 +114,12 @@ class HullDistance(abc.ABC):
     def search_densely(self) -> None:  # noqa: B027 optional hook; default: nothing to refresh
         """Refresh any per-centre state more often: for the large steps of a first frame's coarse stage."""
 
+    def with_body(self, body) -> HullDistance:
+        """The same centres' distances to ``body``, another shape of this one (the shape estimate's steps)."""
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError(f"the {body.name} body's hull distances do not follow a change of its shape")
+
 
 def detached(skeleton):
     """The same skeleton with every tensor detached (any skeleton dataclass)."""
@@ -160,6 +169,38 @@ class Body(abc.ABC):
     def heading(self, poses: torch.Tensor) -> torch.Tensor:
         """``(T,)`` the subject's facing direction (rad), the one prior a capture may use (section 3.5)."""
         return poses[:, 3]
+
+    # --- shape --------------------------------------------------------------------------------
+    shape_layout: ClassVar[ShapeLayout | None] = None
+    """The body's shape dimensions (:class:`torchcap.bodies.shape.ShapeLayout`); None: a body of one size."""
+
+    @property
+    def shape(self) -> torch.Tensor:
+        """``(S,)`` this body's dimensions (m) in :attr:`shape_layout`'s order."""
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError(f"the {self.name} body has one size (no shape_layout)")
+
+    def with_shape(self, shape: torch.Tensor) -> Body:
+        """The same body with the dimensions ``shape`` ``(S,)`` (m); a shape that requires gradients gives a body
+        differentiable in it where the body supports that (:attr:`estimates_shape`)."""
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError(f"the {self.name} body has one size (no shape_layout)")
+
+    @classmethod
+    def with_height(cls, height: float) -> Body:
+        """The nominal body scaled to a subject ``height`` m tall (proportions kept; the nominal subject is 1.80 m)."""
+        from torchcap.bodies.shape import subject_shape
+        from torchcap.errors import TorchcapError
+
+        if cls.shape_layout is None:
+            raise TorchcapError(f"the {cls.name} body has one size (no shape_layout)")
+        return cls().with_shape(subject_shape(cls.shape_layout, {"height": float(height)}))
+
+    estimates_shape: ClassVar[bool] = False
+    """Its forward kinematics, hull distances and surface samples are differentiable in a shape that requires
+    gradients (the shape estimate, :mod:`torchcap.fitting.shape`)."""
 
     # --- kinematics ---------------------------------------------------------------------------
     @abc.abstractmethod
@@ -234,20 +275,24 @@ class Body(abc.ABC):
 
     # --- errors -------------------------------------------------------------------------------
     @abc.abstractmethod
-    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Each of :attr:`error_columns` (mm) ``(T,)`` for ``(T, P)`` true and fitted postures."""
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+               fitted_body: Body | None = None) -> dict[str, torch.Tensor]:
+        """Each of :attr:`error_columns` (mm) ``(T,)`` for ``(T, P)`` true postures of this body (the subject)
+        and fitted ones of ``fitted_body`` (the shape the fit used; None: this one)."""
 
-    def part_errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+    def part_errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+                    fitted_body: Body | None = None) -> torch.Tensor:
         """``(T, J)`` mean distance (mm) between each segment's true and fitted axis (section 4.2)."""
         from torchcap.metrics import part_errors
 
-        return part_errors(self, true_poses, fitted_poses)
+        return part_errors(self, true_poses, fitted_poses, fitted_body)
 
-    def posture_error(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+    def posture_error(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+                      fitted_body: Body | None = None) -> torch.Tensor:
         """``(T,)`` the paper's posture error (mm): part errors weighted by segment length (section 4.2)."""
         from torchcap.metrics import posture_error
 
-        return posture_error(self, true_poses, fitted_poses)
+        return posture_error(self, true_poses, fitted_poses, fitted_body)
 
 
 def render_by_rig(poses: torch.Tensor, rigs, chunk: int, draw) -> torch.Tensor:

@@ -24,6 +24,7 @@ is a subclass of both plus one :func:`register` call; nothing else in the packag
 
 from __future__ import annotations
 
+import copy
 from typing import ClassVar
 
 import torch
@@ -69,6 +70,13 @@ class FrameLoss:
         self.surface.carry_to(out.surface, torch.isin(self.rows, rows))
         return out
 
+    def with_body(self, body) -> FrameLoss:
+        """This frame's objective for ``body``, another shape of its body (a step of the shape estimate: the
+        targets and per-centre set-up are kept, every dimension-dependent part follows ``body``)."""
+        out = copy.copy(self)
+        out.body, out.surface = body, self.surface.with_body(body)
+        return out
+
     def paper_D(self, poses: torch.Tensor) -> torch.Tensor:
         """The paper's D ``(B,)``: weighted squared distance of each centre to its closest segment surface."""
         closest = self.surface.closest(self.body(poses), exact=True)
@@ -112,6 +120,12 @@ class AxisLoss(FrameLoss):
         super().__init__(body, targets, config)
         self.radii = body.axis_radii.to(config.dtype)
 
+    def with_body(self, body) -> AxisLoss:
+        out = super().with_body(body)
+        assert isinstance(out, AxisLoss)
+        out.radii = body.axis_radii.to(self.config.dtype)
+        return out
+
     def _closest(self, skeleton, exact: bool) -> Closest:
         with torch.no_grad():
             j = (axis_distance_rows(detached(skeleton), self.points, self.rows) - self.radii).abs().argmin(-1)
@@ -136,6 +150,12 @@ class ImprovedLoss(FrameLoss):
         self.linear_cameras = not self.rigs.has_distortion
         self.KR = self.rigs.K @ self.rigs.R  # (B, C, 3, 3)
         self.Kt = (self.rigs.K @ self.rigs.t[..., None])[..., 0]  # (B, C, 3)
+
+    def with_body(self, body) -> ImprovedLoss:
+        out = super().with_body(body)
+        assert isinstance(out, ImprovedLoss)
+        out.samples = body.surface_samples(self.config.samples_per_segment).to(self.config.dtype)
+        return out
 
     def _loss(self, skeleton, closest: Closest) -> torch.Tensor:
         hull_term = self._row_sum(self.weights[closest.segment] * closest.huber(self.config.huber_m)) / self.count

@@ -88,3 +88,51 @@ def hull_centroid(targets: FitTargets) -> torch.Tensor:
     """``(B, 3)`` centroid of each row's boundary centres."""
     w = targets.valid.to(torch.float64)
     return (targets.points * w[..., None]).sum(1) / w.sum(1, keepdim=True).clamp_min(1)
+
+
+def concat_targets(parts: list[FitTargets]) -> FitTargets:
+    """The rows of several targets (other frames, say) as one batch, in order: centres padded to the most, and,
+    where the parts carry silhouettes, their views concatenated (their cameras and maps padded alike)."""
+    n = max(p.points.shape[1] for p in parts)
+    points = torch.cat([torch.nn.functional.pad(p.points, (0, 0, 0, n - p.points.shape[1])) for p in parts])
+    valid = torch.cat([torch.nn.functional.pad(p.valid, (0, n - p.valid.shape[1])) for p in parts])
+    if any(p.distance_maps is None for p in parts):
+        return FitTargets(points, valid)
+    parts = [_own_views(p) for p in parts]
+    own = [p.distance_maps for p in parts if p.distance_maps is not None]
+    views = [p.view for p in parts if p.view is not None]
+    c, h, w = (max(m.shape[k] for m in own) for k in (1, 2, 3))
+    maps = torch.cat([torch.nn.functional.pad(m, (0, w - m.shape[3], 0, h - m.shape[2], 0, c - m.shape[1]))
+                      for m in own])
+    offsets = torch.tensor([0] + [m.shape[0] for m in own[:-1]]).cumsum(0)
+    view = torch.cat([v + int(o) for v, o in zip(views, offsets)])
+    rigs = [p.rigs for p in parts]
+    assert all(r is not None for r in rigs)
+    return FitTargets(points, valid, maps, view, _cat_rigs(rigs, c))
+
+
+def _own_views(targets: FitTargets) -> FitTargets:
+    """The same targets keeping only the views their rows use (a frame's maps hold every row's)."""
+    assert targets.view is not None and targets.distance_maps is not None and targets.rigs is not None
+    used, view = torch.unique(targets.view, return_inverse=True)
+    return FitTargets(targets.points, targets.valid, targets.distance_maps[used], view, targets.rigs.index(used))
+
+
+def _cat_rigs(rigs: list, cameras: int) -> RigBatch:
+    """Rig batches one after the other, padded to ``cameras`` cameras as :meth:`RigBatch.stack` pads."""
+    def pad(x, value):
+        extra = cameras - x.shape[1]
+        if extra == 0:
+            return x
+        filler = value.to(x.dtype).expand(x.shape[0], extra, *x.shape[2:])
+        return torch.cat([x, filler], 1)
+
+    eye, zero3 = torch.eye(3, dtype=torch.float64), torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    fisheye = None if all(r.fisheye is None for r in rigs) else torch.cat(
+        [pad(r.fisheye if r.fisheye is not None else torch.zeros_like(r.camera_mask), torch.tensor(False))
+         for r in rigs])
+    return RigBatch(torch.cat([pad(r.K, eye) for r in rigs]), torch.cat([pad(r.R, eye) for r in rigs]),
+                    torch.cat([pad(r.t, zero3) for r in rigs]), torch.cat([pad(r.dist, torch.zeros(5)) for r in rigs]),
+                    torch.cat([pad(r.sizes, torch.zeros(2, dtype=torch.long)) for r in rigs]),
+                    torch.cat([pad(r.camera_mask, torch.tensor(False)) for r in rigs]),
+                    [n for r in rigs for n in r.names], fisheye)

@@ -77,8 +77,9 @@ def load(out: str | Path) -> tuple[dict, pd.DataFrame]:
     for path in files.values():
         if not path.is_file():
             raise TorchcapError(f"{path} is missing; rerun the sweep to rebuild it")
-    keys = ["motion", "rig", "voxel_mm", "condition", "objective", "frame"]
-    tables = [with_condition(pd.read_csv(p, dtype={"rig": str, "condition": str})) for p in files.values()]
+    keys = ["motion", "subject", "rig", "voxel_mm", "condition", "objective", "shape", "frame"]
+    tables = [with_condition(pd.read_csv(p, dtype={"rig": str, "condition": str, "subject": str, "shape": str}))
+              for p in files.values()]
     if tables[0].empty:
         raise TorchcapError(f"{files['results']} holds no rows yet; nothing to report")
     wide = tables[0]
@@ -115,6 +116,7 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     """Write ``out/report.md`` and its figures, and with ``views`` the 3D page ``out/views.html`` of every row's
     best and worst frames (:mod:`torchcap.view`; not for a body without a mesh); returns the report's path."""
     from torchcap.report.conditions import conditions_section, curves
+    from torchcap.report.subjects import is_plain, subjects_section
     from torchcap.view.sources import clips_as_run, stored_config
 
     out = Path(out)
@@ -124,7 +126,8 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     gone = [name for name, here in clips.items() if not here]  # their true postures are not here: no pictures
     sets = dict(parsed.condition_sets)
     on_curves = {n for _, levels in curves(sets).values() for n in levels}
-    wide = everything[~everything["condition"].isin(on_curves)]  # a curve's levels have the conditions section
+    # a curve's levels have the conditions section; other subjects and shapes the subjects section
+    wide = everything[~everything["condition"].isin(on_curves) & is_plain(everything)]
     viewable = wide[~wide["motion"].isin(gone)]
     views = views and _has_mesh(bodies.make(config.get("body", "simple"))) and not viewable.empty
     rows = {row: k for k, row in enumerate(_rows(viewable))} if views else {}
@@ -162,7 +165,8 @@ def write_report(out: str | Path, views: bool = True) -> Path:
                 lines += _overlay_section(out, plt, motion, objective, group, body,
                                           lambda rig, m=motion: parsed.truth(body, m, rig).numpy())
             lines += _views_links(group, objective, rows)
-    lines += conditions_section(out, plt, everything, sets, body.error_column)
+    lines += conditions_section(out, plt, everything[is_plain(everything)], sets, body.error_column)
+    lines += subjects_section(out, plt, everything, body.error_column, _statures(parsed, body))
     edges = edge_notes(everything)
     if edges:
         lines += ["## Subjects leaving the views", ""] + [f"- {line}" for line in edges] + [""]
@@ -170,7 +174,7 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     if failures:
         lines += ["## Failed frames", ""] + [f"- {line}" for line in failures] + [""]
     lines += _objectives_section(wide, body.error_column)
-    lines += _times_section(wide)
+    lines += _times_section(wide) if not wide.empty else []
     lines += ["## Against the paper", ""]
     if comparisons:
         lines += comparisons + [""]
@@ -189,6 +193,16 @@ def write_report(out: str | Path, views: bool = True) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def _statures(parsed: SweepConfig, body) -> dict:
+    """Each subject's height (m), by label (none for a body of one size)."""
+    from torchcap.bodies.shape import subject_shape
+
+    layout = body.shape_layout
+    if layout is None:
+        return {}
+    return {label: float(layout.stature(subject_shape(layout, spec))) for label, spec in parsed.subjects}
 
 
 def _has_mesh(body) -> bool:

@@ -63,19 +63,21 @@ def whole_motion(body: str, motion: str, frames: int) -> bool:
 
 
 def summary_table(table: pd.DataFrame, body: str) -> pd.DataFrame:
-    """Per (motion, rig, voxel, condition, objective) of a results table of the body named ``body``: the paper's
-    statistics of its error measure (:func:`error_column`), the published mean where the paper has one (ideal
-    conditions), volume ratio and times."""
+    """Per (motion, subject, rig, voxel, condition, objective, shape) of a results table of the body named ``body``:
+    the paper's statistics of its error measure (:func:`error_column`), the published mean where the paper has one
+    (ideal conditions, the nominal subject and shape), volume ratio and times."""
     from torchcap.sweep.store import with_condition
 
     rows = []
-    keys = ["motion", "rig", "voxel_mm", "condition", "objective"]
+    keys = ["motion", "subject", "rig", "voxel_mm", "condition", "objective", "shape"]
     column = error_column(body)
-    for (m, r, v, c, o), g in with_condition(table).groupby(keys, sort=False):
+    for (m, who, r, v, c, o, shape), g in with_condition(table).groupby(keys, sort=False):
         e = g[column].to_numpy(dtype=float)
         whole = whole_motion(body, m, len(g))
-        paper = published(m, r, v, body) if whole and c == "ideal" else None  # over whole sequences, ideal
-        rows.append({"motion": m, "rig": r, "voxel_mm": v, "condition": c, "objective": o, "frames": len(g),
+        plain = c == "ideal" and who == "nominal" and shape == "nominal"
+        paper = published(m, r, v, body) if whole and plain else None  # over whole sequences, ideal, the dummy
+        rows.append({"motion": m, "subject": who, "rig": r, "voxel_mm": v, "condition": c, "objective": o,
+                     "shape": shape, "frames": len(g),
                      "mean": e.mean(), "std": e.std(), "variance": e.var(), "min": e.min(), "max": e.max(),
                      "posture_mean": g["posture_error_mm"].mean(),
                      "paper_mean": paper["mean"] if paper else float("nan"),

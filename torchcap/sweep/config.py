@@ -84,10 +84,41 @@ class SweepConfig:
     """``(label, spec)`` of each motion read from a file."""
     at_rig: tuple[str, ...] = ()
     """The motions placed under each rig's optical axes (``place = "rig"``): their rows are one rig per task."""
+    subjects: tuple[tuple[str, Any], ...] = (("nominal", "nominal"),)
+    """``(label, spec)`` of each subject rendered (:mod:`torchcap.bodies.shape`), in order."""
+    shapes: tuple[str, ...] = ("nominal",)
+    """What each fit uses for the subject's dimensions (:data:`SHAPES`): one more axis, as the objectives are."""
+    shape_options: tuple[tuple[str, Any], ...] = ()
+    """``[fit] shape_frames``, ``shape_iterations``: the shape estimate's settings (:class:`ShapeConfig`)."""
     title: str = ""
     notes: str = ""
     base: str = "."
     """Folder that relative rig paths are resolved against (the config file's)."""
+
+    @property
+    def fits(self) -> tuple[str, ...]:
+        """Every (objective, shape) fit as its name (:func:`fit_name`), objectives first."""
+        return tuple(fit_name(o, s) for o in self.objectives for s in self.shapes)
+
+    def subject(self, label: str):
+        """The spec of the subject labelled ``label``."""
+        return dict(self.subjects)[label]
+
+    def subject_body(self, label: str, nominal):
+        """The body of subject ``label`` (``nominal`` itself for the nominal subject)."""
+        from torchcap.bodies.shape import subject_shape
+
+        spec = self.subject(label)
+        if spec == "nominal":
+            return nominal
+        return nominal.with_shape(subject_shape(nominal.shape_layout, spec, f"subject {label!r}"))
+
+    def shape_config(self):
+        from torchcap.fitting.shape import ShapeConfig
+
+        names = {"shape_frames": "frames", "shape_iterations": "iterations", "shape_lr": "lr",
+                 "shape_track_frames": "track_frames"}
+        return ShapeConfig(**{names[k]: v for k, v in self.shape_options})
 
     def motion(self, name: str) -> Motion:
         """The motion called ``name`` in results: a built-in name, or a file's :class:`MotionSpec`."""
@@ -143,6 +174,10 @@ class SweepConfig:
             settings["motion_files"] = {name: spec.settings() for name, spec in self.motion_files}
         if self.at_rig:  # where each motion is (absent: every one where it was made)
             settings["placement"] = {m: "rig" if m in self.at_rig else "origin" for m in self.motions}
+        if self.subjects != (("nominal", "nominal"),):  # who is rendered (absent: the nominal body)
+            settings["subjects"] = {label: spec for label, spec in self.subjects}
+        if self.shape_options:
+            settings["shape"] = dict(self.shape_options)
         return settings
 
     def motion_settings(self, name: str) -> dict:
@@ -151,6 +186,7 @@ class SweepConfig:
         settings = self.settings()
         files = settings.pop("motion_files", {})
         settings.pop("placement", None)
+        settings.pop("subjects", None)  # (each task's key names its subject)
         if name in files:
             settings["motion_file"] = files[name]
         if name in self.at_rig:
@@ -163,13 +199,17 @@ class SweepConfig:
                    for m in self.motions]
         out = {"title": self.title, "body": self.body, "motions": motions, "rigs": list(self.rigs),
                "voxel_mm": list(self.voxel_mm), "image_size": list(self.image_size),
-               "components": self.components, "fit": {"objective": list(self.objectives), **self.fit},
+               "components": self.components, "fit": {"objective": list(self.objectives), **self.fit,
+                                                      **({"shape": list(self.shapes)} if self.shapes != ("nominal",)
+                                                         else {}), **dict(self.shape_options)},
                "run": {"rows_per_task": self.rows_per_task, **({"export": list(self.export)} if self.export else {})},
                "notes": self.notes, "base": self.base}
         if self.bounds is not None:  # unset, they are the active area, moved with a motion placed under a rig
             out["bounds"] = list(self.bounds)
         if self.frames is not None:
             out["frames"] = self.frames
+        if self.subjects != (("nominal", "nominal"),):
+            out["subjects"] = [spec for _, spec in self.subjects]
         if self.conditions != ("ideal",):
             out["conditions"] = list(self.conditions)
             out["condition"] = {name: c.to_dict() for name, c in self.condition_sets}
@@ -314,7 +354,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
     """Validate a config given as a dict (the parsed TOML); ``missing_clips``: a clip that is not there is let
     through (a stored sweep's, for its report)."""
     known = {"title", "notes", "body", "motions", "rigs", "voxel_mm", "bounds", "image_size", "frames", "components",
-             "conditions", "condition", "fit", "run", "place"}
+             "conditions", "condition", "fit", "run", "place", "subjects"}
     for key in raw:
         if key not in known:
             raise TorchcapError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(known))})")
@@ -368,7 +408,10 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
 
     for spec in rigs:
         _check_rig(spec, Path(base), bounds or STUDIO_BOUNDS, where)
-    objectives, fit = _parse_fit(raw.get("fit", {}), where, len(segment_names(body)))
+    fit_table: Any = dict(raw.get("fit", {})) if isinstance(raw.get("fit", {}), dict) else raw.get("fit")
+    shapes, shape_options = _parse_shape(fit_table, where, body)
+    subjects = _parse_subjects(raw.get("subjects", ["nominal"]), body, where)
+    objectives, fit = _parse_fit(fit_table, where, len(segment_names(body)))
     run = raw.get("run", {})
     if not isinstance(run, dict):
         _fail(where, "run", "must be a table")
@@ -385,10 +428,78 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
                          fit=fit, rows_per_task=rows, conditions=tuple(sets),
                          condition_sets=tuple((n, c) for n, c in sets.items() if n != "ideal"),
                          motion_files=tuple(files.items()), export=export,
-                         at_rig=_at_rig(raw, motions, rigs, base, size, where),
-                         title=raw.get("title", ""), notes=raw.get("notes", ""), base=str(base))
+                         at_rig=_at_rig(raw, motions, rigs, base, size, where), subjects=subjects,
+                         shapes=shapes, shape_options=shape_options, title=raw.get("title", ""),
+                         notes=raw.get("notes", ""), base=str(base))
     _check_grids(config, where)
     return config
+
+
+#: What a fit may use for the subject's dimensions: the body's own, the subject's (measured), or an estimate.
+SHAPES = ("nominal", "true", "estimate")
+
+
+def fit_name(objective: str, shape: str) -> str:
+    """The name of one (objective, shape) fit in plans and file names: the objective alone for the nominal shape
+    (as before shapes existed), else ``objective-shape``."""
+    return objective if shape == "nominal" else f"{objective}-{shape}"
+
+
+def split_fit(name: str) -> tuple[str, str]:
+    """:func:`fit_name` undone: ``(objective, shape)``."""
+    objective, _, shape = name.rpartition("-")
+    return (objective, shape) if objective and shape in SHAPES else (name, "nominal")
+
+
+def _parse_shape(fit: dict, where: str, body: str) -> tuple[tuple[str, ...], tuple]:
+    """``[fit] shape`` (a name or a list) and the estimate's settings, taken out of ``fit``."""
+    if not isinstance(fit, dict):
+        return ("nominal",), ()
+    shapes: tuple[str, ...] = ("nominal",)
+    if "shape" in fit:
+        shapes = _list(fit, "shape", where, str, lambda s: s in SHAPES, f"must be among {', '.join(SHAPES)}",
+                       label="fit.shape")
+        del fit["shape"]
+    options = []
+    for key, kind in (("shape_frames", int), ("shape_iterations", int), ("shape_lr", float),
+                      ("shape_track_frames", int)):
+        if key in fit:
+            value = fit.pop(key)
+            if isinstance(value, bool) or not isinstance(value, int | float) or (kind is int and not isinstance(
+                    value, int)) or not value > 0:
+                _fail(where, f"fit.{key}", f"must be a positive {'whole ' if kind is int else ''}number, got {value!r}")
+            options.append((key, kind(value)))
+    if any(s != "nominal" for s in shapes):
+        from torchcap.bodies import make
+
+        made = make(body)
+        if made.shape_layout is None:
+            _fail(where, "fit.shape", f"the {body} body has one size: only \"nominal\" applies")
+        if "estimate" in shapes and not made.estimates_shape:
+            _fail(where, "fit.shape", f"the {body} body cannot estimate its shape yet (docs/subjects.md)")
+    return shapes, tuple(options)
+
+
+def _parse_subjects(raw, body: str, where: str) -> tuple[tuple[str, Any], ...]:
+    """``subjects``: ``"nominal"`` or tables (:mod:`torchcap.bodies.shape`), each checked; labels unique."""
+    from torchcap.bodies import make
+    from torchcap.bodies.shape import subject_label, subject_shape
+
+    if not isinstance(raw, list) or not raw:
+        _fail(where, "subjects", f"must be a list of subjects (\"nominal\" or tables), got {raw!r}")
+    layout = make(body).shape_layout
+    out: dict[str, Any] = {}
+    for k, spec in enumerate(raw):
+        if spec != "nominal":
+            if layout is None:
+                _fail(where, "subjects", f"the {body} body has one size: only \"nominal\" applies")
+            assert layout is not None
+            subject_shape(layout, spec, f"{where}: subjects[{k}]")
+        label = subject_label(spec)
+        if label in out:
+            _fail(where, "subjects", f"two subjects are labelled {label!r} (give one a name = \"...\")")
+        out[label] = spec
+    return tuple(out.items())
 
 
 def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, ...], dict]:

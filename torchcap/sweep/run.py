@@ -14,7 +14,7 @@ import torch
 
 from torchcap.cameras import RigBatch
 from torchcap.errors import TorchcapError
-from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, load_config
+from torchcap.sweep.config import SweepConfig, _frame_ids, _is_path, _rig_path, fit_name, load_config, split_fit
 from torchcap.sweep.plan import Task, Unit, frame_count, plan, units_of
 from torchcap.sweep.store import RESULT_COLUMNS, Store, _ordered
 
@@ -108,7 +108,7 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
     from torchcap import conditions
     from torchcap.bodies import make
 
-    body = make(config.body) if body is None else body
+    body = config.subject_body(task.subject, make(config.body) if body is None else body)
     all_poses = config.truth(body, task.motion, task.studios[0][0])  # one rig per task when placed at the rig
     frame_ids = _frame_ids(config.frames, all_poses.shape[0])
     poses = all_poses[frame_ids]
@@ -151,13 +151,17 @@ def prepare_task(config: SweepConfig, task: Task, body=None) -> Prepared:
 def fit_unit(config: SweepConfig, unit: Unit, prepared: list[Prepared], checkpoints: str | Path | None = None,
              progress=None, body=None) -> list[pd.DataFrame]:
     """Fit the prepared frames of a unit's tasks (``prepared`` in the same order) in one batch; returns each
-    task's wide DataFrame."""
+    task's wide DataFrame. The fit's body is the nominal one, the subject's (shape "true": a unit holds one
+    subject's tasks) or, for an estimate, the nominal one that each row's estimate starts from."""
     from torchcap.bodies import make
 
-    body = make(config.body) if body is None else body
-    fitted = _capture_unit(config, unit, body, prepared, checkpoints, progress)
-    return [_rows(task, unit.objective, body, p.poses, p.frame_ids, p.rigs, p.hulls, p.volumes, p.render_ms,
-                  p.carve_ms, f, edge_cameras(p)) for task, p, f in zip(unit.tasks, prepared, fitted)]
+    nominal = make(config.body) if body is None else body
+    shape = split_fit(unit.objective)[1]
+    fit_body = config.subject_body(unit.tasks[0].subject, nominal) if shape == "true" else nominal
+    fitted = _capture_unit(config, unit, fit_body, prepared, checkpoints, progress)
+    return [_rows(task, unit.objective, config.subject_body(task.subject, nominal), fit_body, p.poses, p.frame_ids,
+                  p.rigs, p.hulls, p.volumes, p.render_ms, p.carve_ms, f, edge_cameras(p))
+            for task, p, f in zip(unit.tasks, prepared, fitted)]
 
 
 def edge_cameras(prepared: Prepared) -> dict:
@@ -227,7 +231,7 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     from torchcap.fitting import capture, make_targets
     from torchcap.fitting import objective as objective_spec
 
-    tasks, objective = unit.tasks, unit.objective
+    tasks, (objective, shape) = unit.tasks, split_fit(unit.objective)
     needs_silhouettes = objective_spec(objective).needs_silhouettes
     lengths = [p.masks.shape[0] for p in prepared]
     sizes = [len(t.groups) for t in tasks]
@@ -290,12 +294,13 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
             if progress is not None:
                 progress(n)
 
+    facing = [initial_heading(config.body, config.motion(t.motion), p.frame_ids[0]) for t, p in zip(tasks, prepared)]
+    heading = torch.cat([torch.full((sizes[i],), h, dtype=torch.float64) for i, h in enumerate(facing)])
+    if shape == "estimate":  # every pass reads the frames again; the unit is checkpointed once it is done
+        return _estimate_unit(config, unit, body, prepared, targets, heading, lengths, sizes, starts, progress)
     if done < n_frames:
         previous = state["poses"][-1] if done else None
         before = state["poses"][-2] if done > 1 else None
-        facing = [initial_heading(config.body, config.motion(t.motion), p.frame_ids[0])
-                  for t, p in zip(tasks, prepared)]
-        heading = torch.cat([torch.full((sizes[i],), h, dtype=torch.float64) for i, h in enumerate(facing)])
         capture(body, targets(), heading, config.fit_config(objective), progress=record, previous=previous,
                 before=before, checkpoint=save)
     out = []
@@ -309,6 +314,25 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
     return out
 
 
+def _estimate_unit(config, unit, body, prepared, targets, heading, lengths, sizes, starts, progress) -> list[dict]:
+    """:func:`_capture_unit` for ``shape = "estimate"`` (:func:`torchcap.fitting.shape.capture_estimating_shape`):
+    the same per-task dictionaries, with each row's estimated dimensions (``shapes`` ``(B, S)``)."""
+    from torchcap.fitting.shape import capture_estimating_shape
+
+    objective = split_fit(unit.objective)[0]
+    out = capture_estimating_shape(body, targets, heading, config.fit_config(objective), config.shape_config())
+    if progress is not None:
+        progress(sum(lengths))
+    results = []
+    for i in range(len(unit.tasks)):
+        n, cols = lengths[i], slice(starts[i], starts[i] + sizes[i])
+        results.append({"poses": out.poses[:n, cols], "D": out.objective_D[:n, cols],
+                        "iterations": out.iterations[:n, cols],
+                        "recoveries": out.recoveries[:n, cols], "hypotheses": out.hypotheses[:n, cols],
+                        "fit_ms": [ms / sum(sizes) for ms in out.fit_ms[:n]], "shapes": out.shapes[cols]})
+    return results
+
+
 #: results' ``status`` of a frame fitted as usual, and of one whose hull is empty (nothing to fit: the tracker
 #: keeps the posture it had, and takes up again at the next frame with a hull)
 OK, EMPTY_HULL = "ok", "empty hull"
@@ -319,23 +343,32 @@ def frame_status(hull) -> str:
     return EMPTY_HULL if hull.inner_voxels + hull.boundary_voxels == 0 else OK
 
 
-def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms,
+def _rows(task, fit, body, fit_body, poses, frame_ids, rigs, hulls, true_volume, render_ms, carve_ms,
           fitted, edges) -> pd.DataFrame:
-    """The wide table of one task and objective: result columns, the part errors and the fitted parameters.
+    """The wide table of one task and fit: result columns, the part errors, the fitted parameters and, for a
+    body with a shape, the dimensions fitted and the subject's.
 
+    ``body`` is the subject's, ``fit_body`` the one fitted (a row's estimate where ``fitted`` holds ``shapes``).
     The error columns are the body's (:attr:`torchcap.bodies.base.Body.error_columns`): the posture error,
     then any others (the mesh dummy's vertex error, its measure in the paper's section 4.4) beside it.
     """
+    from torchcap.sweep.store import FITTED_PREFIX, TRUE_PREFIX
+
+    objective, shape = split_fit(fit)
     tables = []
     for b, (spec, voxel, name) in enumerate(task.groups):
         recovered = fitted["poses"][:, b]
-        parts = body.part_errors(poses, recovered).numpy()
-        errors = body.errors(poses, recovered)
+        used = fit_body.with_shape(fitted["shapes"][b]) if "shapes" in fitted else fit_body
+        # (a body fitted as itself is asked as before shapes existed: bodies of one size need not know of them)
+        shaped = () if used is body else (used,)
+        parts = body.part_errors(poses, recovered, *shaped).numpy()
+        errors = body.errors(poses, recovered, *shaped)
         hs = hulls[(spec, voxel, name)]
         volume = [h.volume_m3 for h in hs]
         table = pd.DataFrame({
-            "motion": task.motion, "rig": spec, "n_cameras": len(rigs[(spec, name)][0]), "voxel_mm": voxel,
-            "condition": name, "objective": objective, "frame": frame_ids, "status": [frame_status(h) for h in hs],
+            "motion": task.motion, "subject": task.subject, "rig": spec, "n_cameras": len(rigs[(spec, name)][0]),
+            "voxel_mm": voxel, "condition": name, "objective": objective, "shape": shape, "frame": frame_ids,
+            "status": [frame_status(h) for h in hs],
             "volume_ratio": [v / float(tv) for v, tv in zip(volume, true_volume)],
             "posture_error_mm": errors["posture_error_mm"].numpy(), "objective_D": fitted["D"][:, b].numpy(),
             "iterations": fitted["iterations"][:, b].numpy(), "recoveries": fitted["recoveries"][:, b].numpy(),
@@ -352,6 +385,10 @@ def _rows(task, objective, body, poses, frame_ids, rigs, hulls, true_volume, ren
             table[name] = parts[:, j]
         for k, name in enumerate(body.parameter_names()):
             table[name] = recovered[:, k].numpy()
+        if body.shape_layout is not None:
+            for k, name in enumerate(body.shape_layout.names):
+                table[FITTED_PREFIX + name] = float(used.shape[k])
+                table[TRUE_PREFIX + name] = float(body.shape[k])
         tables.append(table)
     return pd.concat(tables, ignore_index=True)
 
@@ -438,13 +475,14 @@ def export_rows(config: SweepConfig, table: pd.DataFrame, folder: Path) -> list[
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     every = (parse_frames(config.frames) or slice(None)).step or 1  # frames = "0:40:2" keeps every second frame
-    keys = ["motion", "rig", "voxel_mm", "condition", "objective"]
+    keys = ["motion", "subject", "rig", "voxel_mm", "condition", "objective", "shape"]
     labels = rig_labels([str(r) for r in dict.fromkeys(table["rig"])])
-    for (motion, rig, voxel, condition, objective), rows in table.groupby(keys, sort=False):
+    for (motion, subject, rig, voxel, condition, objective, shape), rows in table.groupby(keys, sort=False):
         source = config.motion(motion)
         fps = (source.fps if isinstance(source, MotionSpec) else DEFAULT_FPS) / every
         poses = torch.tensor(rows.sort_values("frame")[body.parameter_names()].to_numpy(), dtype=torch.float64)
-        stem = "-".join([motion, labels[str(rig)], f"{float(voxel):g}mm", condition, objective])
+        stem = "-".join([motion, *([] if subject == "nominal" else [str(subject)]), labels[str(rig)],
+                         f"{float(voxel):g}mm", condition, fit_name(objective, shape)])
         for suffix in config.export:
             path = folder / f"{stem}.{suffix}"
             write(body, poses, fps, path)
@@ -498,7 +536,7 @@ def _fit_cost(config: SweepConfig, unit: Unit) -> float:
     from torchcap.fitting import objective
 
     row_frames = sum(frame_count(config, t.motion) * len(t.groups) for t in unit.tasks)
-    cost = row_frames * objective(unit.objective).relative_cost(config.body)
+    cost = row_frames * objective(split_fit(unit.objective)[0]).relative_cost(config.body)
     return cost * (JOINT_COST if len(unit.tasks) > 1 else 1.0)
 
 

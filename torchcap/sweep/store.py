@@ -9,6 +9,7 @@ Layout of ``DIR``::
     results.csv         result_columns(body), rebuilt from groups/
     parts.csv           per-segment errors (mm)
     poses.csv           fitted parameters
+    shapes.csv          with [fit] shape = "estimate": each estimate's dimensions against the subject's
 """
 
 from __future__ import annotations
@@ -30,7 +31,8 @@ from torchcap.sweep.config import SweepConfig
 from torchcap.sweep.plan import Task, frame_count
 
 #: Columns of results.csv every body has, in order (``objective`` names the fitting objective).
-RESULT_COLUMNS = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame", "status",
+RESULT_COLUMNS = ["motion", "subject", "rig", "n_cameras", "voxel_mm", "condition", "objective", "shape", "frame",
+                  "status",
                   "volume_ratio",
                   "posture_error_mm",
                   "objective_D", "iterations", "recoveries", "hypotheses", "inner_voxels", "boundary_voxels",
@@ -165,18 +167,21 @@ class Store:
         files = sorted(self.groups.glob("*.csv"))
         if not files:
             return pd.DataFrame(columns=RESULT_COLUMNS)
-        table = pd.concat([with_condition(pd.read_csv(f, dtype={"rig": str, "condition": str})) for f in files],
-                          ignore_index=True)
+        kinds = {"rig": str, "condition": str, "subject": str, "shape": str}
+        table = pd.concat([with_condition(pd.read_csv(f, dtype=kinds)) for f in files], ignore_index=True)
         return _ordered(table, self.config)
 
     def done(self) -> set:
         table = self.wide()
         if table.empty:
             return set()
+        from torchcap.sweep.config import fit_name
+
         units = set()
-        for (m, r, v, c, o), g in table.groupby(["motion", "rig", "voxel_mm", "condition", "objective"]):
+        for (m, who, r, v, c, o, s), g in table.groupby(["motion", "subject", "rig", "voxel_mm", "condition",
+                                                         "objective", "shape"]):
             if len(g) == frame_count(self.config, m):
-                units.add((m, r, float(v), c, o))
+                units.add((m, who, r, float(v), c, fit_name(o, s)))
         return units
 
     def save(self, task: Task, objective: str, table: pd.DataFrame) -> None:
@@ -193,7 +198,7 @@ class Store:
     def write_csvs(self) -> pd.DataFrame:
         """``results.csv``, ``parts.csv`` and ``poses.csv`` from the group files; returns the wide table."""
         table = self.wide()
-        keys = ["motion", "rig", "n_cameras", "voxel_mm", "condition", "objective", "frame"]
+        keys = ["motion", "subject", "rig", "n_cameras", "voxel_mm", "condition", "objective", "shape", "frame"]
         # results keep 10 significant digits; part errors (mm) and parameters (m, rad) 7, i.e. below a micrometre
         body = self.config.body
         results = result_columns(body)
@@ -201,6 +206,9 @@ class Store:
                                       ("poses.csv", keys + parameter_names(body), 7)):
             present = [c for c in columns if c in table.columns]
             _atomic_write(self.out / name, table[present].to_csv(index=False, float_format=f"%.{digits}g"))
+        shapes = shape_table(table)
+        if not shapes.empty:
+            _atomic_write(self.out / "shapes.csv", shapes.to_csv(index=False, float_format="%.7g"))
         return table
 
 
@@ -240,13 +248,39 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+#: The wide table's columns of the dimensions a row's fit used and of its subject's (m, one per dimension).
+FITTED_PREFIX, TRUE_PREFIX = "fitted:", "true:"
+
+
 def with_condition(table: pd.DataFrame) -> pd.DataFrame:
-    """``table`` with its ``condition`` column; rows written before conditions existed were ideal."""
-    if "condition" not in table.columns:
-        table = table.copy()
-        table.insert(table.columns.get_loc("voxel_mm") + 1 if "voxel_mm" in table.columns else 0, "condition",
-                     "ideal")
+    """``table`` with its ``condition``, ``subject`` and ``shape`` columns; rows written before those existed were
+    ideal, of the nominal subject, fitted with the nominal shape."""
+    table = table.copy()
+    for column, after, value in (("condition", "voxel_mm", "ideal"), ("subject", "motion", "nominal"),
+                                 ("shape", "objective", "nominal")):
+        if column not in table.columns:
+            table.insert(table.columns.get_loc(after) + 1 if after in table.columns else 0, column, value)
     return table
+
+
+def shape_table(table: pd.DataFrame) -> pd.DataFrame:
+    """``shapes.csv``: for every estimated row (motion, subject, rig, voxel, condition, objective), each dimension's
+    true and estimated value (m) and the error (mm)."""
+    fitted = [c for c in table.columns if c.startswith(FITTED_PREFIX)]
+    if "shape" not in table.columns or not fitted:
+        return pd.DataFrame()
+    rows = table[table["shape"] == "estimate"].drop_duplicates(
+        ["motion", "subject", "rig", "voxel_mm", "condition", "objective"])
+    out = []
+    for _, row in rows.iterrows():
+        for column in fitted:
+            name = column[len(FITTED_PREFIX):]
+            true = row[TRUE_PREFIX + name]
+            out.append({"motion": row["motion"], "subject": row["subject"], "rig": row["rig"],
+                        "voxel_mm": row["voxel_mm"], "condition": row["condition"], "objective": row["objective"],
+                        "dimension": name, "true_m": true, "estimated_m": row[column],
+                        "error_mm": 1000 * (row[column] - true)})
+    return pd.DataFrame(out)
 
 
 def _ordered(table: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
@@ -255,11 +289,14 @@ def _ordered(table: pd.DataFrame, config: SweepConfig) -> pd.DataFrame:
         index = {v: i for i, v in enumerate(order)}
         return values.map(lambda v: index.get(v, len(order)))
 
-    table = table.assign(_m=rank(table["motion"], config.motions), _r=rank(table["rig"], config.rigs),
+    table = with_condition(table)
+    table = table.assign(_m=rank(table["motion"], config.motions),
+                         _s=rank(table["subject"], [label for label, _ in config.subjects]),
+                         _r=rank(table["rig"], config.rigs),
                          _v=rank(table["voxel_mm"].astype(float), config.voxel_mm),
                          _c=rank(table["condition"], config.conditions),
-                         _o=rank(table["objective"], config.objectives))
-    table = table.sort_values(["_m", "motion", "_r", "rig", "_v", "voxel_mm", "_c", "condition", "_o", "objective",
-                               "frame"], kind="stable")
-    return table.drop(columns=["_m", "_r", "_v", "_c", "_o"]).reset_index(drop=True)
+                         _o=rank(table["objective"], config.objectives), _h=rank(table["shape"], config.shapes))
+    table = table.sort_values(["_m", "motion", "_s", "subject", "_r", "rig", "_v", "voxel_mm", "_c", "condition",
+                               "_o", "objective", "_h", "shape", "frame"], kind="stable")
+    return table.drop(columns=["_m", "_s", "_r", "_v", "_c", "_o", "_h"]).reset_index(drop=True)
 

@@ -46,6 +46,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from torchcap.bodies.base import Body
+from torchcap.bodies.shape import ShapeLayout
 from torchcap.rotations import axis_rotation
 
 N_PARAMS = 32
@@ -277,9 +278,19 @@ class MeshDummy(Body):
                          "corresponding vertices of the true and recovered meshes), in mm; the posture error over its "
                          "segment axes (section 4.2) is given beside it. ")
 
-    def __init__(self) -> None:
+    def __init__(self, shape: torch.Tensor | None = None) -> None:
+        """``shape``: ``(S,)`` dimensions (m) in :data:`SHAPE`'s order (None: the nominal dummy): each segment's
+        surface and the joints it carries are scaled about its joint, along its axis by its length's ratio and
+        across it by its width's (:func:`segment_scales`)."""
         self.rest_joints = torch.tensor([s.joint for s in SEGMENTS], dtype=DTYPE)  # (15, 3)
         self.rest_ends = torch.tensor([s.end for s in SEGMENTS], dtype=DTYPE)
+        self._shape = SHAPE.nominal_tensor() if shape is None else torch.as_tensor(shape, dtype=DTYPE).clone()
+        self._scales = None
+        if shape is not None and not torch.equal(self._shape, SHAPE.nominal_tensor()):
+            if self._shape.shape != (SHAPE.size,):
+                raise ValueError(f"a mesh dummy's shape has {SHAPE.size} dimensions, got {tuple(self._shape.shape)}")
+            self._scales = segment_scales(self._shape)
+            self.rest_joints, self.rest_ends = _scaled_skeleton(self._scales)
         lower, upper = [-10.0, -10.0, 0.0], [10.0, 10.0, 3.0]
         for seg in SEGMENTS:
             lower += [lo for lo, _ in seg.limits]
@@ -288,6 +299,15 @@ class MeshDummy(Body):
         self.upper_limits = torch.tensor(upper, dtype=DTYPE)
         self.lengths = (self.rest_ends - self.rest_joints).norm(dim=-1)  # (15,)
 
+    # --- shape ----------------------------------------------------------------------------
+    @property
+    def shape(self) -> torch.Tensor:
+        """``(S,)`` this dummy's dimensions (m), in :data:`SHAPE`'s order."""
+        return self._shape
+
+    def with_shape(self, shape: torch.Tensor) -> MeshDummy:
+        return MeshDummy(shape)
+
     # --- postures -------------------------------------------------------------------------
     def parameter_names(self) -> list[str]:
         return parameter_names()
@@ -295,7 +315,7 @@ class MeshDummy(Body):
     def standing_pose(self, position_xy=(0.0, 0.0), heading: float = 0.0) -> torch.Tensor:
         """The rest posture ``(32,)``: upright, arms hanging, feet flat on the floor."""
         pose = torch.zeros(N_PARAMS, dtype=DTYPE)
-        pose[0], pose[1], pose[2] = float(position_xy[0]), float(position_xy[1]), SEGMENTS[0].joint[2]
+        pose[0], pose[1], pose[2] = float(position_xy[0]), float(position_xy[1]), float(self.rest_joints[0, 2])
         pose[3] = heading
         return pose
 
@@ -365,14 +385,24 @@ class MeshDummy(Body):
         # getmodule cannot be None here: MeshDummy's module is this one, loaded
         key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)),  # type: ignore[arg-type]
                        inspect.getsource(mesh_distances),
-                       hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING)])
+                       hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING),
+                       "" if self._scales is None else repr(self._shape.tolist())])
         return cache.tensors("mesh-dummy", key, self._build_geometry)
+
+    @cached_property
+    def _surface(self) -> dict:
+        """The rest surface: the shipped one (:func:`load_surface`), each vertex scaled about its segment's joint for
+        another shape; ``vertices`` ``(V, 3)``, ``faces`` ``(F, 3)``, ``vertex_segments`` ``(V,)``."""
+        surface = load_surface()
+        vertices, faces, segments = surface["vertices"], surface["faces"], surface["vertex_segments"]
+        if self._scales is not None:
+            vertices = self._scale_local(vertices - _NOMINAL_JOINTS[segments], segments) + self.rest_joints[segments]
+        return {"vertices": vertices, "faces": faces, "vertex_segments": segments}
 
     def _build_geometry(self) -> dict:
         from torchcap.bodies.mesh.distances import build_fields
 
-        surface = load_surface()
-        vertices, faces, segments = surface["vertices"], surface["faces"], surface["vertex_segments"]
+        vertices, faces, segments = (self._surface[k] for k in ("vertices", "faces", "vertex_segments"))
         fields = build_fields(vertices, faces, segments, self.rest_joints, spacing=FIELD_SPACING, margin=FIELD_MARGIN)
         return {"vertices": vertices, "faces": faces, "vertex_segments": segments,
                 **{f"fields.{k}": v for k, v in fields.tensors().items()}}
@@ -406,12 +436,12 @@ class MeshDummy(Body):
     @property
     def faces(self) -> torch.Tensor:
         """``(F, 3)`` vertex indices of the surface's triangles (outward orientation)."""
-        return self.geometry["faces"]
+        return self._surface["faces"]
 
     @property
     def rest_vertices(self) -> torch.Tensor:
         """``(V, 3)`` rest-pose vertex positions."""
-        return self.geometry["vertices"]
+        return self._surface["vertices"]
 
     @property
     def vertex_segments(self) -> torch.Tensor:
@@ -420,7 +450,7 @@ class MeshDummy(Body):
         Vertices where two solids meet lie on both meshes; they are bound to the one nearer the root
         (the parent), so a limb's seam ring moves with the segment it hangs from.
         """
-        return self.geometry["vertex_segments"]
+        return self._surface["vertex_segments"]
 
     @cached_property
     def fields(self):
@@ -454,8 +484,18 @@ class MeshDummy(Body):
         return torch.einsum("bfij,fkj->bfki", sk.rotations[:, seg], tri) + sk.joints[:, seg, None]
 
     def surface_samples(self, per_segment: int) -> torch.Tensor:
-        """``(15, M, 3)`` points spread evenly by area over each segment's patch, in its local frame (deterministic)."""
-        return _patch_samples(self, per_segment).clone()
+        """``(15, M, 3)`` points spread evenly by area over each segment's patch, in its local frame (deterministic;
+        for another shape, the nominal's scaled with their segments: on its surface, a little less even)."""
+        samples = _patch_samples(MeshDummy() if self._scales is not None else self, per_segment).clone()
+        if self._scales is None:
+            return samples
+        segments = torch.arange(N_SEGMENTS)[:, None].expand(samples.shape[:2])
+        return self._scale_local(samples.reshape(-1, 3), segments.reshape(-1)).reshape(samples.shape)
+
+    def _scale_local(self, local: torch.Tensor, segments: torch.Tensor) -> torch.Tensor:
+        """Rest-frame offsets ``(N, 3)`` from their segments' joints ``(N,)`` scaled as this shape scales them."""
+        assert self._scales is not None
+        return (self._scales[segments] @ local[..., None])[..., 0]
 
     @cached_property
     def axis_radii(self) -> torch.Tensor:
@@ -525,9 +565,9 @@ class MeshDummy(Body):
         bent[:, list(FIRST_ELBOWS)] = FIRST_ELBOW_FLEX
         return [self.clamp(bent)]
 
-    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses),
-                "vertex_error_mm": vertex_error(self, true_poses, fitted_poses)}
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor, fitted_body=None) -> dict[str, torch.Tensor]:
+        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses, fitted_body),
+                "vertex_error_mm": vertex_error(self, true_poses, fitted_poses, fitted_body)}
 
     def volume(self, poses: torch.Tensor) -> torch.Tensor:
         """``(B,)`` volume (m^3) enclosed by the posed surface (divergence theorem over the closed mesh)."""
@@ -721,9 +761,57 @@ def _solids(j: int) -> list:
     return [_box((-0.05, jy - 0.045, 0.0), (0.21, jy + 0.045, 0.085))]  # foot, sole on the floor
 
 
-def vertex_error(dummy: MeshDummy, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> torch.Tensor:
+_PARTS_OF = tuple(s.name.removeprefix("right ").removeprefix("left ").replace(" ", "_") for s in SEGMENTS)
+_PARTS = tuple(dict.fromkeys(_PARTS_OF))
+#: The nominal widths across (m) of each part's solids (torchcap.bodies.mesh.model._solids): the trunk's and pelvis'
+#: ellipsoids, the head's, the limbs' capsules, the hands' ellipsoids, the feet's boxes.
+_NOMINAL_WIDTHS = {"pelvis": 0.34, "trunk": 0.35, "head": 0.17, "upper_arm": 0.09, "forearm": 0.074, "hand": 0.09,
+                   "thigh": 0.14, "shank": 0.10, "foot": 0.09}
+_NOMINAL_JOINTS = torch.tensor([s.joint for s in SEGMENTS], dtype=DTYPE)
+_AXES = torch.tensor([s.end for s in SEGMENTS], dtype=DTYPE) - _NOMINAL_JOINTS
+#: The mesh dummy's shape: every part's length along its axis and width across it, left and right alike; the
+#: stature stacks shank (with the ankle's height), thigh (with the hip's drop below the pelvis), pelvis, trunk, head.
+SHAPE = ShapeLayout(
+    names=tuple(f"{p}_length" for p in _PARTS) + tuple(f"{p}_width" for p in _PARTS),
+    nominal=tuple(float(_AXES[_PARTS_OF.index(p)].norm()) for p in _PARTS) + tuple(_NOMINAL_WIDTHS[p] for p in _PARTS),
+    vertical=(("shank_length", 0.5 / 0.415), ("thigh_length", 0.45 / 0.42), ("pelvis_length", 1.0),
+              ("trunk_length", 1.0), ("head_length", 1.0)))
+MeshDummy.shape_layout = SHAPE
+
+
+def segment_scales(shape: torch.Tensor) -> torch.Tensor:
+    """``(15, 3, 3)`` each segment's linear map of rest offsets from its joint: its length's ratio to the nominal
+    along its axis, its width's across, ``l a a^T + g (I - a a^T)``."""
+    index = {n: i for i, n in enumerate(SHAPE.names)}
+    nominal = SHAPE.nominal_tensor()
+    along = torch.stack([shape[index[f"{p}_length"]] / nominal[index[f"{p}_length"]] for p in _PARTS_OF])
+    across = torch.stack([shape[index[f"{p}_width"]] / nominal[index[f"{p}_width"]] for p in _PARTS_OF])
+    a = _AXES / _AXES.norm(dim=-1, keepdim=True)
+    outer = a[:, :, None] * a[:, None, :]
+    return along[:, None, None] * outer + across[:, None, None] * (torch.eye(3, dtype=DTYPE) - outer)
+
+
+def _scaled_skeleton(scales: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rest joints and axis ends ``(15, 3)`` of a shape (:func:`segment_scales`): each joint placed from its
+    parent's by the parent's map, then the whole body lifted so that its soles stay on the floor."""
+    joints = _NOMINAL_JOINTS.clone()
+    for j, seg in enumerate(SEGMENTS):
+        if seg.parent >= 0:
+            joints[j] = joints[seg.parent] + scales[seg.parent] @ (_NOMINAL_JOINTS[j] - _NOMINAL_JOINTS[seg.parent])
+    ends = joints + (scales @ _AXES[..., None])[..., 0]
+    surface = load_surface()
+    segments = surface["vertex_segments"]
+    local = surface["vertices"] - _NOMINAL_JOINTS[segments]
+    lowest = float(((scales[segments] @ local[..., None])[..., 0] + joints[segments])[:, 2].min())
+    lift = torch.tensor([0.0, 0.0, float(surface["vertices"][:, 2].min()) - lowest], dtype=DTYPE)
+    return joints + lift, ends + lift
+
+
+def vertex_error(dummy: MeshDummy, true_poses: torch.Tensor, fitted_poses: torch.Tensor,
+                 fitted_dummy: MeshDummy | None = None) -> torch.Tensor:
     """The paper's error for the mesh dummy (section 4.4): mean distance (mm) between corresponding vertices
-    of the true and recovered surfaces, ``(T,)`` for postures ``(T, 32)``."""
+    of the true and recovered surfaces, ``(T,)`` for postures ``(T, 32)`` (the recovered posed on
+    ``fitted_dummy``'s shape, None: ``dummy``'s)."""
     a = dummy.vertices(true_poses.to(DTYPE))
-    b = dummy.vertices(fitted_poses.to(DTYPE))
+    b = (fitted_dummy or dummy).vertices(fitted_poses.to(DTYPE))
     return 1000.0 * (a - b).norm(dim=-1).mean(-1)

@@ -35,9 +35,13 @@ def cylinder_sdf(local: torch.Tensor, radius: torch.Tensor, length: torch.Tensor
     return _extrude(safe_norm(local[..., :2]) - radius, local[..., 2], length)
 
 
-def rounded_rectangle_sdf(xy: torch.Tensor, half_x: float, half_y: float, corner: float) -> torch.Tensor:
-    """Exact signed distance ``(*)`` to a rectangle with rounded corners, ``xy`` of shape ``(*, 2)``."""
-    inner = torch.tensor([half_x - corner, half_y - corner], dtype=xy.dtype, device=xy.device)
+def rounded_rectangle_sdf(xy: torch.Tensor, half_x, half_y, corner) -> torch.Tensor:
+    """Exact signed distance ``(*)`` to a rectangle with rounded corners, ``xy`` of shape ``(*, 2)`` (the
+    dimensions floats, or 0-d tensors whose gradients it keeps)."""
+    if isinstance(half_x, torch.Tensor):
+        inner = torch.stack([half_x - corner, half_y - corner]).to(xy.dtype)
+    else:
+        inner = torch.tensor([half_x - corner, half_y - corner], dtype=xy.dtype, device=xy.device)
     q = xy.abs() - inner
     return safe_norm(torch.clamp(q, min=0.0)) + torch.clamp(q.amax(-1), max=0.0) - corner
 

@@ -6,7 +6,7 @@ import torch
 
 from torchcap.bodies.base import Closest, HullDistance, detached
 from torchcap.bodies.frames import to_local_padded
-from torchcap.bodies.simple.distances import assigned_sdf_rows, nearest_surface_local
+from torchcap.bodies.simple.distances import assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local
 
 
 class SimpleHullDistance(HullDistance):
@@ -25,5 +25,11 @@ class SimpleHullDistance(HullDistance):
             local = to_local_padded(self.homog, self.slots, detached(skeleton))  # (P, J, 3)
             j = nearest_surface_local(self.body, local)
             local = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
-        s = assigned_sdf_rows(self.body, self.points, self.rows, skeleton, j, local)
+        if self.body.lengths.requires_grad:  # a shape being estimated: autograd reaches the dimensions too
+            s = assigned_sdf_rows_reference(self.body, self.points, self.rows, skeleton, j)
+        else:
+            s = assigned_sdf_rows(self.body, self.points, self.rows, skeleton, j, local)
         return Closest(s * s, j, signed=s)
+
+    def with_body(self, body) -> SimpleHullDistance:
+        return SimpleHullDistance(body, self.points, self.rows, self.homog, self.slots)

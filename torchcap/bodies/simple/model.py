@@ -62,6 +62,7 @@ from functools import lru_cache
 import torch
 
 from torchcap.bodies.base import Body
+from torchcap.bodies.shape import ShapeLayout
 
 N_PARAMS = 32
 N_SEGMENTS = 14
@@ -257,6 +258,7 @@ class SimpleDummy(torch.nn.Module, Body):
 
     name = "simple"
     segment_names = SEGMENT_NAMES
+    estimates_shape = True
 
     # buffers (registered in __init__)
     lower_limits: torch.Tensor
@@ -267,20 +269,43 @@ class SimpleDummy(torch.nn.Module, Body):
     solid_offsets: torch.Tensor
     angle_skews: torch.Tensor
     angle_skews_sq: torch.Tensor
+    trunk: tuple  # half depth, half width, corner radius (m): floats, or 0-d tensors for a shape being estimated
 
-    def __init__(self) -> None:
+    def __init__(self, shape: torch.Tensor | None = None) -> None:
+        """``shape``: ``(S,)`` dimensions (m) in :data:`SHAPE`'s order (None: the nominal dummy); a shape that
+        requires gradients gives a dummy differentiable in it (the shape estimate's)."""
         super().__init__()
         lo, hi = _limit_table()
         self.register_buffer("lower_limits", torch.tensor(lo, dtype=torch.float64))
         self.register_buffer("upper_limits", torch.tensor(hi, dtype=torch.float64))
-        self.register_buffer("lengths", torch.tensor([s.length for s in SEGMENTS], dtype=torch.float64))
-        self.register_buffer("radii", torch.tensor([s.radius for s in SEGMENTS], dtype=torch.float64))
+        if shape is None:
+            self.register_buffer("lengths", torch.tensor([s.length for s in SEGMENTS], dtype=torch.float64))
+            self.register_buffer("radii", torch.tensor([s.radius for s in SEGMENTS], dtype=torch.float64))
+            self.trunk = (TRUNK_HALF_DEPTH, TRUNK_HALF_WIDTH, TRUNK_CORNER_RADIUS)
+            self._shape = SHAPE.nominal_tensor()
+        else:
+            shape = torch.as_tensor(shape, dtype=torch.float64)
+            if shape.shape != (SHAPE.size,):
+                raise ValueError(f"a simple dummy's shape has {SHAPE.size} dimensions, got {tuple(shape.shape)}")
+            lengths, radii, trunk = shape_dimensions(shape)
+            self.register_buffer("lengths", lengths)
+            self.register_buffer("radii", radii)
+            self.trunk = trunk if shape.requires_grad else tuple(float(v) for v in trunk)
+            self._shape = shape
         self.register_buffer("rest_directions", torch.tensor([s.rest_direction for s in SEGMENTS], dtype=torch.float64))
-        self.register_buffer("solid_offsets", torch.stack([_solid_frame_offset(s.rest_direction) for s in SEGMENTS]))
-        self.trunk = (TRUNK_HALF_DEPTH, TRUNK_HALF_WIDTH, TRUNK_CORNER_RADIUS)
-        skews = torch.stack([_skew(a) for a in _angle_axes()])  # (29, 3, 3)
+        self.register_buffer("solid_offsets", _constants()[0].clone())
+        skews = _constants()[1].clone()  # (29, 3, 3)
         self.register_buffer("angle_skews", skews)
         self.register_buffer("angle_skews_sq", skews @ skews)
+
+    # --- shape ------------------------------------------------------------------------------
+    @property
+    def shape(self) -> torch.Tensor:
+        """``(S,)`` this dummy's dimensions (m), in :data:`SHAPE`'s order."""
+        return self._shape
+
+    def with_shape(self, shape: torch.Tensor) -> SimpleDummy:
+        return SimpleDummy(shape)
 
     # --- kinematics -------------------------------------------------------------------------
     def forward(self, poses: torch.Tensor) -> Skeleton:
@@ -327,9 +352,17 @@ class SimpleDummy(torch.nn.Module, Body):
         """The standard standing posture ``(32,)``: upright, arms hanging, feet on the floor."""
         pose = torch.zeros(N_PARAMS, dtype=dtype)
         pose[0], pose[1] = float(position_xy[0]), float(position_xy[1])
-        pose[2] = STANDING_ROOT_HEIGHT
+        pose[2] = self.standing_root_height
         pose[3] = heading
         return pose
+
+    @property
+    def standing_root_height(self) -> float:
+        """The root's height (m) standing straight: the pelvis' drop, thigh and shank, plus a 2 mm clearance."""
+        if self._shape is SHAPE_NOMINAL or torch.equal(self._shape, SHAPE_NOMINAL):
+            return STANDING_ROOT_HEIGHT
+        drop = 0.07 * (float(self.lengths[8]) / _PELVIS_LEN)
+        return drop + float(self.lengths[10]) + float(self.lengths[12]) + 0.002
 
     def limit_penalty(self, poses: torch.Tensor) -> torch.Tensor:
         """Differentiable joint-limit penalty ``(B,)``: sum of squared excess over the limits (rad^2 / m^2)."""
@@ -374,7 +407,19 @@ class SimpleDummy(torch.nn.Module, Body):
         return SimpleHullDistance(self, points, rows, homog, slots)
 
     def surface_samples(self, per_segment: int) -> torch.Tensor:
-        """``(14, M, 3)`` points evenly on each solid's surface in its local frame, cached by the dimensions."""
+        """``(14, M, 3)`` points evenly on each solid's surface in its local frame, cached by the dimensions.
+
+        For a shape that requires gradients (the estimate's), the nominal dummy's samples stretched to this one's
+        dimensions, differentiably: on its surface for the cylinders, within a few tenths of a millimetre of the
+        trunk's rounded corners (whose radius scales with the depth only)."""
+        if self.lengths.requires_grad:
+            nominal = SimpleDummy()
+            base = nominal.surface_samples(per_segment)
+            (d, w, _), (d0, w0, _) = self.trunk, nominal.trunk
+            trunk = torch.stack([torch.as_tensor(d / d0), torch.as_tensor(w / w0)])[None]
+            radial = torch.cat([trunk, (self.radii[1:] / nominal.radii[1:])[:, None].expand(-1, 2)])  # (J, 2)
+            scale = torch.cat([radial, (self.lengths / nominal.lengths)[:, None]], 1)  # (J, 3)
+            return base * scale[:, None, :]
         dims = (tuple(self.radii.tolist()), tuple(self.lengths.tolist()), tuple(self.trunk))
         return _surface_samples(self, dims, per_segment).clone()
 
@@ -401,8 +446,49 @@ class SimpleDummy(torch.nn.Module, Body):
         radii[0] = 0.5 * (half_depth + half_width)
         return radii
 
-    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses)}
+    def errors(self, true_poses: torch.Tensor, fitted_poses: torch.Tensor, fitted_body=None) -> dict[str, torch.Tensor]:
+        return {"posture_error_mm": self.posture_error(true_poses, fitted_poses, fitted_body)}
+
+
+def _part(segment: str) -> str:
+    """A segment's name without its side, with underscores: ``"right upper arm"`` -> ``"upper_arm"``."""
+    return segment.removeprefix("right ").removeprefix("left ").replace(" ", "_")
+
+
+_PARTS = tuple(dict.fromkeys(_part(s.name) for s in SEGMENTS))  # breast, neck, shoulder, ..., shank
+#: The simple dummy's shape: every segment's length (``<part>_length``, left and right alike) and thickness
+#: (``<part>_width``, its cylinder's diameter), and the trunk's width and depth; nominal values are the dummy's.
+SHAPE = ShapeLayout(
+    names=tuple(f"{p}_length" for p in _PARTS) + tuple(f"{p}_width" for p in _PARTS[1:]) + ("trunk_width",
+                                                                                              "trunk_depth"),
+    nominal=tuple(next(s.length for s in SEGMENTS if _part(s.name) == p) for p in _PARTS)
+    + tuple(2 * next(s.radius for s in SEGMENTS if _part(s.name) == p) for p in _PARTS[1:])
+    + (2 * TRUNK_HALF_WIDTH, 2 * TRUNK_HALF_DEPTH),
+    # standing, the shank, thigh, the pelvis' vertical share, trunk and neck are stacked; the head, which this
+    # dummy lacks, is the nominal subject's 0.30 m of 1.80 m
+    vertical=(("shank_length", 1.0), ("thigh_length", 1.0), ("pelvis_length", 0.07 / _PELVIS_LEN),
+              ("breast_length", 1.0), ("neck_length", 1.0)),
+    head=1.0 / 6.0)
+SimpleDummy.shape_layout = SHAPE
+SHAPE_NOMINAL = SHAPE.nominal_tensor()
+_LENGTH_OF = torch.tensor([SHAPE.names.index(f"{_part(s.name)}_length") for s in SEGMENTS])
+_WIDTH_OF = torch.tensor([SHAPE.names.index(f"{_part(s.name)}_width") for s in SEGMENTS[1:]])
+
+
+def shape_dimensions(shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, ...]]:
+    """A shape ``(S,)`` as the dummy's ``(J,)`` segment lengths, ``(J,)`` radii (the breast's 0) and trunk half
+    depth, half width and corner radius (the corner scales with the depth); differentiable."""
+    lengths = shape[_LENGTH_OF]
+    radii = torch.cat([shape.new_zeros(1), shape[_WIDTH_OF] / 2])
+    depth, width = shape[SHAPE.names.index("trunk_depth")], shape[SHAPE.names.index("trunk_width")]
+    return lengths, radii, (depth / 2, width / 2, TRUNK_CORNER_RADIUS * (depth / (2 * TRUNK_HALF_DEPTH)))
+
+
+@lru_cache(maxsize=1)
+def _constants() -> tuple[torch.Tensor, torch.Tensor]:
+    """The solid frames' fixed rotations ``(J, 3, 3)`` and the joint axes' cross-product matrices ``(29, 3, 3)``."""
+    return (torch.stack([_solid_frame_offset(s.rest_direction) for s in SEGMENTS]),
+            torch.stack([_skew(a) for a in _angle_axes()]))
 
 
 #: the landmarks each segment's axis follows in a recorded clip (torchcap.bodies.chain); the pelvis segments keep
