@@ -323,3 +323,25 @@ def test_capture_estimating_the_shape_of_the_mesh_body_is_refused(tmp_path, caps
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "estimate" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_a_mesh_subject_fitted_with_its_true_shape(tmp_path):
+    """The mesh dummy's shaped lattices (built once per shape, a minute) serve a true-shape fit, which beats the
+    nominal dummy's on a 1.62 m subject."""
+    from torchcap.sweep import run
+
+    config = _config(tmp_path, """
+body = "mesh"
+motions = ["walk"]
+rigs = ["P1+top"]
+voxel_mm = [50]
+frames = "0:2"
+subjects = [{ height = 1.62 }]
+[fit]
+objective = ["paper"]
+shape = ["nominal", "true"]
+""")
+    table = run(config, tmp_path / "out")
+    means = table.groupby("shape")["vertex_error_mm"].mean()
+    assert means["true"] < means["nominal"]
