@@ -291,7 +291,7 @@ class SimpleDummy(torch.nn.Module, Body):
             self.register_buffer("lengths", lengths)
             self.register_buffer("radii", radii)
             self.trunk = trunk if shape.requires_grad else tuple(float(v) for v in trunk)
-            self._shape = shape
+            self._shape = shape if shape.requires_grad else shape.clone()  # (the caller's tensor may change later)
         self.register_buffer("rest_directions", torch.tensor([s.rest_direction for s in SEGMENTS], dtype=torch.float64))
         self.register_buffer("solid_offsets", _constants()[0].clone())
         skews = _constants()[1].clone()  # (29, 3, 3)
