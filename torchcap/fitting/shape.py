@@ -51,8 +51,9 @@ class ShapeConfig:
     last pixel centres on average; without the band every width came out about a pixel thin."""
     containment_scale: float = 4.0
     """The joint fit's containment weight, times the objective's: the hull term pulls the surface out into the
-    visual hull's excess (the trunk's width and depth came out 16 and 21 mm wide at 1x, 2 and 3 mm at 4x on
-    random subject 5)."""
+    visual hull's excess. At 1x (with a refit in place of the re-track) the twelve subjects' trunks came out 16 mm
+    too wide and 21 mm too deep on average (8 and 15 at 4x); on random subject 5, 4x took the widths' mean error
+    from +8.9 to +1.5 mm and the lengths' median error from 6.3 to 2.8 mm."""
 
     def validate(self) -> None:
         if int(self.frames) < 1 or int(self.iterations) < 1 or int(self.track_frames) < 0:

@@ -410,8 +410,8 @@ class SimpleDummy(torch.nn.Module, Body):
         """``(14, M, 3)`` points evenly on each solid's surface in its local frame, cached by the dimensions.
 
         For a shape that requires gradients (the estimate's), the nominal dummy's samples stretched to this one's
-        dimensions, differentiably: on its surface for the cylinders, within a few tenths of a millimetre of the
-        trunk's rounded corners (whose radius scales with the depth only)."""
+        dimensions, differentiably: on its surface for the cylinders, off the trunk's by up to 2.3 mm near its rounded
+        corners (whose radius scales with the depth only; measured over sweeps/subjects.toml's twelve subjects)."""
         if self.lengths.requires_grad:
             nominal = SimpleDummy()
             base = nominal.surface_samples(per_segment)
