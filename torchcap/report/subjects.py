@@ -145,7 +145,9 @@ def _times(rows: pd.DataFrame) -> list[str]:
     lines = ["### What the estimate costs", "",
              "Fit milliseconds per frame of one row (mean over the rows; rows fitted in one batch share its time, "
              "and the estimate's rows run one at a time: compare within an objective whose rows run alone, as the "
-             "improved objective's do).", ""]
+             "improved objective's do). These are the sweep's own times, taken while its rows shared the machine "
+             "with whatever else ran; `torchcap bench shape` measures the estimate's cost with the two captures "
+             "alternated in one run (`reports/bench.md`).", ""]
     table = []
     for objective, g in rows.groupby("objective", sort=False):
         ms = g.groupby("shape")["fit_ms"].mean()
