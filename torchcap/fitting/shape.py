@@ -199,15 +199,15 @@ def capture_estimating_shape(body, make_frames, heading, config: FitConfig = Fit
     t_joint = 0.0
     for b in range(n_rows):
         guess = body.with_shape(guesses[b])
-        early = capture(guess, _row_frames(make_frames, b, settings.track_frames), facing[b], config).poses[:, 0]
+        frames = list(_row_frames(make_frames, b, settings.track_frames))  # (kept for the joint fit's frames)
+        early = capture(guess, frames, facing[b], config).poses[:, 0]
         t2 = time.perf_counter()
         usable = ~torch.isnan(early).any(-1)
         picked = spread_frames(guess, early.nan_to_num(), settings.frames, usable)
         chosen.append(picked)
-        frames = [t for _, t in itertools.islice(_row_frames(make_frames, b), max(picked) + 1)] if picked else []
-        kept = [t for t in picked if int(frames[t].counts[0]) > 0]
+        kept = [t for t in picked if int(frames[t][1].counts[0]) > 0]
         if kept:
-            shapes[b] = fit_shape(guess, concat_targets([frames[t] for t in kept]), early[kept], config,
+            shapes[b] = fit_shape(guess, concat_targets([frames[t][1] for t in kept]), early[kept], config,
                                   settings).shape
         t_joint += time.perf_counter() - t2
     t3 = time.perf_counter()

@@ -413,7 +413,7 @@ class SimpleDummy(torch.nn.Module, Body):
         dimensions, differentiably: on its surface for the cylinders, off the trunk's by up to 2.3 mm near its rounded
         corners (whose radius scales with the depth only; measured over sweeps/subjects.toml's twelve subjects)."""
         if self.lengths.requires_grad:
-            nominal = SimpleDummy()
+            nominal = _nominal()  # (one dummy: its samples are cached per dummy, and this runs at every step)
             base = nominal.surface_samples(per_segment)
             (d, w, _), (d0, w0, _) = self.trunk, nominal.trunk
             trunk = torch.stack([torch.as_tensor(d / d0), torch.as_tensor(w / w0)])[None]
@@ -482,6 +482,12 @@ def shape_dimensions(shape: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
     radii = torch.cat([shape.new_zeros(1), shape[_WIDTH_OF] / 2])
     depth, width = shape[SHAPE.names.index("trunk_depth")], shape[SHAPE.names.index("trunk_width")]
     return lengths, radii, (depth / 2, width / 2, TRUNK_CORNER_RADIUS * (depth / (2 * TRUNK_HALF_DEPTH)))
+
+
+@lru_cache(maxsize=1)
+def _nominal() -> SimpleDummy:
+    """The nominal dummy, once (the shape estimate stretches its surface samples at every step)."""
+    return SimpleDummy()
 
 
 @lru_cache(maxsize=1)
