@@ -52,6 +52,33 @@ def test_within_and_erode_against_distances(seed, radius):
 
 
 @pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("radius", [0.5, 1.0, 1.5, 2.3])
+def test_majority_against_counted_votes(seed, radius):
+    masks = random_masks(seed)
+    a = masks.numpy()
+    h, w = a.shape[-2:]
+    k = int(math.floor(radius))
+    disc = [(dy, dx) for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dy * dy + dx * dx <= radius * radius]
+    expected = a.copy()
+    if radius >= 1:
+        for index in np.ndindex(*a.shape[:-2], h, w):
+            *lead, y, x = index
+            votes = sum(bool(a[(*lead, y + dy, x + dx)]) for dy, dx in disc if 0 <= y + dy < h and 0 <= x + dx < w)
+            expected[index] = 2 * votes > len(disc)
+    assert np.array_equal(m.majority(masks, radius).numpy(), expected)
+
+
+def test_majority_removes_specks_fills_pinholes_and_keeps_straight_edges():
+    masks = torch.zeros(1, 12, 12, dtype=torch.bool)
+    masks[0, :, 6:] = True  # a straight edge
+    masks[0, 2, 2] = True  # a speck
+    masks[0, 8, 9] = False  # a pinhole
+    clean = m.majority(masks, 1.5)
+    assert not clean[0, 2, 2] and clean[0, 8, 9]
+    assert torch.equal(clean[0, 1:-1, 1:-1], (torch.arange(12) >= 6).expand(12, 12)[1:-1, 1:-1])
+
+
+@pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("band", [0.5, 1.0, 2.0, 3.5])
 def test_jitter_flips_half_the_band_and_nothing_else(seed, band):
     masks = random_masks(seed, (4, 3, 40, 50))
@@ -197,6 +224,53 @@ def test_render_under_sync_and_shadow(studio):
     assert generator(Condition(seed=1), "a").initial_seed() != generator(Condition(seed=1), "b").initial_seed()
 
 
+@pytest.mark.parametrize("name", ["simple", "mesh"])
+def test_clothing_widens_the_trunk_and_thighs_on_the_same_skeleton(name):
+    from torchcap.bodies import make, segment_names
+    from torchcap.cameras.presets import preset_rigs
+    from torchcap.conditions.clothing import CLOTHED, clothed
+    from torchcap.motions import poses
+
+    body = make(name)
+    worn = clothed(body, 20.0)
+    for dim, grown in zip(body.shape_layout.names, (worn.shape - body.shape).tolist()):
+        assert grown == pytest.approx(0.02 if dim in CLOTHED else 0.0, abs=1e-12), dim
+    motion = poses(body, "walk")[:2]
+    for part in ("starts", "ends"):  # the clothes carry no joint
+        assert torch.equal(getattr(body(motion), part), getattr(worn(motion), part))
+    names = segment_names(name)
+    widened = [j for j, n in enumerate(names) if n.split()[-1] in ("breast", "trunk", "thigh")]
+    if name == "simple":  # hand-checked: each side of a thigh 10 mm out, the trunk's mean half width too
+        grown = worn.axis_radii - body.axis_radii
+        assert grown[widened].tolist() == pytest.approx([0.01] * 3)
+        assert grown[[j for j in range(len(names)) if j not in widened]].abs().max() == 0
+    else:  # the trunk's and thighs' vertices 37/35 and 16/14 as far from their axes, the others where they were
+        seg = body.vertex_segments
+        moved = (worn.rest_vertices - body.rest_vertices).norm(dim=-1)
+        assert moved[~torch.isin(seg, torch.tensor(widened))].max() == 0 and moved.max() > 0.005
+    rig = preset_rigs("P1+top", motion)[0]
+    plain = render(body, motion, [0, 1], [rig] * 2)
+    dressed = render(body, motion, [0, 1], [rig] * 2, Condition(clothing_mm=20.0), "P1+top")
+    # a superset (the mesh's seams between a widened and a plain segment fold by a pixel here and there)
+    assert (plain & ~dressed).sum() <= (0 if name == "simple" else 1e-3 * plain.sum())
+    assert (dressed & ~plain).sum() > 0.03 * plain.sum()
+    assert clothed(body, 0.0) is body
+
+
+def test_clothing_refused_beyond_a_body():
+    from torchcap.bodies import make
+    from torchcap.conditions.clothing import clothed
+
+    with pytest.raises(TorchcapError, match="clothing_mm must be below 100 mm"):
+        parse_conditions(["ideal", "coat"], {"coat": {"clothing_mm": 100}})
+    body = make("simple")
+    shape = body.shape.clone()
+    shape[body.shape_layout.names.index("thigh_width")] = 0.27
+    wide = body.with_shape(shape)
+    with pytest.raises(TorchcapError, match="clothing_mm = 30: thigh_width = 0.3 m is not a human dimension"):
+        clothed(wide, 30.0)
+
+
 @pytest.mark.parametrize("listed, defined, message", [
     (["ideal", "bad"], {"bad": {"mask_jitter": 1.0}}, "unknown key 'mask_jitter'"),
     (["ideal", "bad"], {"bad": {"calib_pos_mm": -1.0}}, "condition.bad.calib_pos_mm must not be negative"),
@@ -239,7 +313,10 @@ SWEEP = """motions = ["walk"]
 rigs = ["P1+top"]
 voxel_mm = [50]
 frames = "0:3"
-conditions = ["ideal", "noisy", "dropped", "late", "jitter"]
+conditions = ["ideal", "noisy", "dropped", "late", "clothed", "jitter"]
+
+[condition.clothed]
+clothing_mm = 30
 
 [condition.jitter]
 mask_jitter_px = [1.0, 4.0]
@@ -281,7 +358,7 @@ def test_conditions_are_one_more_axis(conditions_sweep):
 
     out, table = conditions_sweep
     jitter = [f"jitter(mask_jitter_px={j}, seed={s})" for j in (1, 4) for s in (0, 1)]
-    assert list(dict.fromkeys(table["condition"])) == ["ideal", "noisy", "dropped", "late"] + jitter
+    assert list(dict.fromkeys(table["condition"])) == ["ideal", "noisy", "dropped", "late", "clothed"] + jitter
     assert (table.groupby("condition").size() == 3).all()
     ideal = run(out / "ideal.toml")  # the same rows without the axis: the ideal rows are those numbers
     mine = table[table["condition"] == "ideal"].reset_index(drop=True)
@@ -290,6 +367,9 @@ def test_conditions_are_one_more_axis(conditions_sweep):
         assert mine[column].tolist() == ideal[column].tolist(), column
     noisy = table[table["condition"] == "noisy"].reset_index(drop=True)
     assert (noisy["hull_volume_m3"] != mine["hull_volume_m3"]).all()
+    clothed = table[table["condition"] == "clothed"].reset_index(drop=True)  # the same skeleton, wider
+    assert (clothed["hull_volume_m3"] > mine["hull_volume_m3"]).all()
+    assert (clothed["true_volume_m3"] == mine["true_volume_m3"]).all()  # the model's, not the clothes'
     assert table["posture_error_mm"].notna().all()
 
 
@@ -389,7 +469,7 @@ def test_render_under_a_condition_records_what_the_sweep_saw(conditions_sweep, t
     config = load_config(out / "c.toml")
     body = make("simple")
     rig = preset("P1+top")
-    for name in ("noisy", "dropped", "late"):
+    for name in ("noisy", "dropped", "late", "clothed"):
         folder = tmp_path / name
         assert main(["render", "--motion", "walk", "--rig", "P1+top", "--frames", "0:3", "--conditions",
                      str(out / "c.toml"), "--condition", name, "--out", str(folder), "--quiet"]) == 0
@@ -421,6 +501,76 @@ def test_render_under_a_condition_records_what_the_sweep_saw(conditions_sweep, t
     assert main(["render", "--motion", "walk", "--rig", "P1", "--conditions", str(out / "c.toml"), "--condition",
                  "nope", "--out", str(tmp_path / "x")]) == 2
     assert "defines no condition 'nope'" in capsys.readouterr().err
+
+
+def test_carve_and_capture_clean_ragged_masks(tmp_path, capsys):
+    """``--clean-px``: the majority filter on the masks as read; on ragged outlines the hull comes back towards the
+    one of clean masks."""
+    import json
+
+    from torchcap.cli import main
+
+    (tmp_path / "c.toml").write_text('conditions = ["ragged"]\n[condition.ragged]\nmask_jitter_px = 1.0\n')
+    volumes = {}
+    for name, extra in (("ideal", []), ("ragged", ["--conditions", str(tmp_path / "c.toml"), "--condition",
+                                                   "ragged"])):
+        assert main(["render", "--motion", "walk", "--rig", "P1+top", "--frames", "0:2", "--out",
+                     str(tmp_path / name), "--quiet", *extra]) == 0
+    for name, clean in (("ideal", "0"), ("ragged", "0"), ("ragged", "1.5")):
+        capsys.readouterr()
+        assert main(["carve", "--calib", str(tmp_path / name / "calibration.toml"), "--masks",
+                     str(tmp_path / name / "masks"), "--voxel", "40", "--json", "--quiet", "--clean-px", clean]) == 0
+        volumes[name, clean] = [json.loads(line)["volume_m3"] for line in capsys.readouterr().out.strip().splitlines()]
+    ideal, ragged, cleaned = (np.array(volumes[k]) for k in (("ideal", "0"), ("ragged", "0"), ("ragged", "1.5")))
+    assert (abs(cleaned - ideal) < 0.5 * abs(ragged - ideal)).all(), (ideal, ragged, cleaned)
+    with pytest.raises(SystemExit) as stop:  # argparse's refusal
+        main(["capture", "--calib", str(tmp_path / "ideal" / "calibration.toml"), "--masks",
+              str(tmp_path / "ideal" / "masks"), "--voxel", "40", "--heading", "0", "--clean-px", "-1",
+              "--out", str(tmp_path / "p.csv")])
+    assert stop.value.code == 2
+    assert "--clean-px: must be a number of pixels" in capsys.readouterr().err
+
+
+def test_tolerance_lowers_the_distance_maps_per_view():
+    from torchcap.fitting.targets import silhouette_distance_maps
+
+    masks = torch.zeros(2, 1, 1, 9, dtype=torch.bool)
+    masks[:, 0, 0, 0] = True
+    strict = silhouette_distance_maps(masks)
+    assert strict[0, 0, 0].tolist() == list(range(9))  # hand-checked: the distance along the row
+    tolerant = silhouette_distance_maps(masks, [0.0, 2.5])
+    assert torch.equal(tolerant[0], strict[0])
+    assert tolerant[1, 0, 0].tolist() == [0, 0, 0, 0.5, 1.5, 2.5, 3.5, 4.5, 5.5]
+    assert torch.equal(silhouette_distance_maps(masks, 2.5)[1], tolerant[1])
+
+
+TOLERANT = """
+motions = ["walk"]
+rigs = ["P1+top"]
+voxel_mm = [50]
+frames = "0:2"
+conditions = ["ideal", "tolerant"]
+
+[condition.tolerant]
+tolerance_px = 1.5
+
+[fit]
+objective = ["improved"]
+tracking = "paper"
+max_iterations = 15
+max_iterations_first = 30
+"""
+
+
+def test_a_condition_s_tolerance_reaches_its_rows_fits_only(tmp_path):
+    """The tolerance changes neither the masks nor the hulls, only the improved objective's rows of its condition."""
+    from torchcap.sweep import run
+
+    (tmp_path / "t.toml").write_text(TOLERANT)
+    table = run(tmp_path / "t.toml", tmp_path / "out").set_index(["condition", "frame"])
+    ideal, tolerant = table.loc["ideal"], table.loc["tolerant"]
+    assert (ideal["hull_volume_m3"] == tolerant["hull_volume_m3"]).all()
+    assert (ideal["posture_error_mm"] != tolerant["posture_error_mm"]).all()
 
 
 FAILING = """

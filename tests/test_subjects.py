@@ -224,6 +224,8 @@ def test_sweep_config_subjects_and_shapes(tmp_path):
     ('subjects = ["giant"]', "nominal"),
     ('subjects = [{ height = 1.7 }, { height = 1.7 }]', "labelled"),
     ('subjects = []', "subjects"),
+    ('subjects = [{ thigh_width = 0.25 }]\nconditions = ["ideal", "coat"]\n[condition.coat]\nclothing_mm = 30',
+     "condition coat, subject 'thigh_width-0.25' clothed: thigh_width = 0.28 m is not a human dimension"),
 ])
 def test_bad_subjects_in_a_sweep_are_refused_with_status_2(tmp_path, capsys, edit, message):
     from torchcap.cli import main

@@ -34,6 +34,13 @@ def _positive_size(text: str) -> int:
     return value
 
 
+def _pixels(text: str) -> float:
+    value = float(text)
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError("must be a number of pixels, 0 or more")
+    return value
+
+
 # --- render ---------------------------------------------------------------------------------
 
 
@@ -231,11 +238,7 @@ def _render_condition(args: argparse.Namespace):
         raise TorchcapError("--conditions FILE and --condition NAME go together")
     if args.conditions is None:
         return conditions.IDEAL
-    condition = conditions.load_condition(args.conditions, args.condition)
-    if condition.clothing_mm:
-        raise TorchcapError(f"--condition {args.condition}: clothing_mm is not supported yet (it needs subjects of "
-                            "other shapes)")
-    return condition
+    return conditions.load_condition(args.conditions, args.condition)
 
 
 def _whole_motion(args: argparse.Namespace, body, frame_ids: list[int]):
@@ -359,6 +362,7 @@ def cmd_carve(args: argparse.Namespace) -> int:
     formats = None
     with bar(len(frames), "carve", not args.quiet) as shown:
         for start, part, masks, fmt in _read_ahead(found, rig0, frames, args.batch):
+            masks = _cleaned(masks, args.clean_px)
             formats = fmt if formats is None else formats + fmt
             batch = RigBatch.stack(rigs[start:start + len(part)], found.missing(rig0.names, part))
             hulls = carve(masks, batch, [grid])
@@ -401,6 +405,16 @@ def _add_layout_arguments(p) -> None:
                             "sweep's, a 4 m x 4 m active area 0 to 2.2 m high centred on the origin, or under the "
                             "point the rig's optical axes pass nearest")
     p.add_argument("--frames", help="frame range a:b[:step] (frame numbers, b excluded)")
+    p.add_argument("--clean-px", type=_pixels, default=0.0, metavar="R",
+                   help="clean every mask by a majority filter of radius R pixels before carving (1.5: the 3 x 3 "
+                        "median), against ragged outlines and specks; default 0, the masks as read")
+
+
+def _cleaned(masks, radius: float):
+    """``masks`` ``(T, C, H, W)`` through the majority filter of ``--clean-px`` (unchanged at 0)."""
+    from torchcap.conditions.masks import majority
+
+    return majority(masks, radius) if radius else masks
 
 
 def _read_layout(args: argparse.Namespace):
@@ -516,6 +530,9 @@ def cmd_capture(args: argparse.Namespace) -> int:
     config.validate()
     out = output_file(args.out, (".csv",))
     needs_silhouettes = objective(args.objective).needs_silhouettes
+    if args.tolerance_px and not needs_silhouettes:
+        raise TorchcapError(f"--tolerance-px: the {args.objective} objective reads no silhouette; it applies to an "
+                            "objective that does (--objective improved)")
     grid, rig0, found, frames, rigs, why = _read_layout(args)
     print(_layout_line("capturing", grid, len(rig0), frames, args.voxel, why), flush=True)
     body = make(args.body)
@@ -524,7 +541,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
     def targets():
         for frame, rig in zip(frames, rigs):
-            masks, _ = read_masks(found, rig0, [frame])
+            masks = _cleaned(read_masks(found, rig0, [frame])[0], args.clean_px)
             edges.append(touching_edge(masks, rig.sizes))
             batch = RigBatch.stack([rig], found.missing(rig0.names, [frame]))
             hull = carve(masks, batch, [grid])[0]
@@ -533,7 +550,7 @@ def cmd_capture(args: argparse.Namespace) -> int:
                                     "(check masks and --bounds)")
             connected = not args.all_components
             if needs_silhouettes:
-                yield make_targets([hull], masks, batch, [0], connected=connected)
+                yield make_targets([hull], masks, batch, [0], connected=connected, tolerance_px=args.tolerance_px)
             else:
                 yield make_targets([hull], connected=connected)
 
@@ -620,6 +637,9 @@ def _add_capture(p) -> None:
     p.add_argument("--direction", choices=DIRECTIONS, default="forward",
                    help="both: start at the frame whose hull spreads furthest and track forwards and backwards "
                         "(default: forward)")
+    p.add_argument("--tolerance-px", type=_pixels, default=0.0, metavar="T",
+                   help="with --objective improved: how far (pixels) the masks and calibration may be off; the "
+                        "dummy may reach this far outside a silhouette free of cost (default 0: the strict term)")
     p.add_argument("--all-components", action="store_true",
                    help="fit every component of each hull (default: its largest, as the paper's tracker)")
     p.add_argument("--estimate-shape", action="store_true",

@@ -188,6 +188,13 @@ class Body(abc.ABC):
 
         raise TorchcapError(f"the {self.name} body has one size (no shape_layout)")
 
+    def dressed(self, shape: torch.Tensor) -> Body:
+        """This body's skeleton with the surface of the dimensions ``shape`` ``(S,)`` (m) that differ from its own
+        only in widths: what the cameras see of it wearing clothes (:mod:`torchcap.conditions.clothing`). Where
+        a body's widths carry no joint (the simple dummy's) that is :meth:`with_shape`; a body whose widths move
+        the joints they carry overrides it."""
+        return self.with_shape(shape)
+
     @classmethod
     def with_height(cls, height: float) -> Body:
         """The nominal body scaled to a subject ``height`` m tall (proportions kept; the nominal subject is 1.80 m)."""

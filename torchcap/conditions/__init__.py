@@ -52,12 +52,13 @@ def render(body, motion: torch.Tensor, frames: list[int], rigs: list, condition:
 
     Sync: camera ``c`` sees the motion at ``frame + delta_c``, the offsets drawn once for the ``studio`` (the rig's
     name: its cameras' timing is a property of the studio, :mod:`~torchcap.conditions.timing`). Shadow: the floor
-    patch of :mod:`~torchcap.conditions.shadow` added to every mask.
+    patch of :mod:`~torchcap.conditions.shadow` added to every mask. Clothing: ``body`` rendered wider on the
+    trunk and thighs (:mod:`~torchcap.conditions.clothing`).
     """
     from torchcap.conditions import timing
+    from torchcap.conditions.clothing import clothed
 
-    if condition.clothing_mm:
-        raise NotImplementedError("clothing_mm needs bodies of other shapes (the self-adjusting model issue)")
+    body = clothed(body, condition.clothing_mm)
     if condition.sync_frames:
         shift = timing.offsets(len(rigs[0]), condition.sync_frames, generator(condition, studio, "sync"))
         masks = timing.render_offset(body, motion, frames, rigs, shift)
@@ -84,7 +85,8 @@ def apply(masks: torch.Tensor, rigs: list, condition: Condition = IDEAL, studio:
           frames: list[int] | None = None) -> Degraded:
     """Segmentation and calibration errors of ``condition`` on ``(T, C, H, W)`` masks seen by ``rigs`` (``T``).
 
-    In order: erosion (or dilation), holes, a ragged outline (jitter), missing masks; each frame's draws seeded by
+    In order: erosion (or dilation), holes, a ragged outline (jitter), missing masks, then the studio's cleaning
+    (``clean_px``, a majority filter); each frame's draws seeded by
     the ``studio`` (rig name), the ``clip`` (motion name) and its frame number (``frames``, default 0..T-1), so a
     frame's masks do not depend on which frames are processed with it. The rigs are perturbed once per distinct
     rig, seeded by the studio alone (a calibration is done once, whatever is filmed; a moving rig's per-frame rigs
@@ -106,6 +108,8 @@ def apply(masks: torch.Tensor, rigs: list, condition: Condition = IDEAL, studio:
             if condition.drop:
                 missing[t] = m.missing(1, masks.shape[1], condition.drop,
                                        generator(condition, studio, clip, frame, "drop"))[0]
+        if condition.clean_px:
+            out = m.majority(out, condition.clean_px)
         out = _within_images(out, rigs)  # jitter and dilation reach past the outline
         out[missing] = False
     return Degraded(out, calibrated(rigs, condition, studio), missing)

@@ -42,6 +42,20 @@ def erode(masks: torch.Tensor, radius: float) -> torch.Tensor:
     return ~within(background, radius)[..., p:-p, p:-p]
 
 
+def majority(masks: torch.Tensor, radius: float) -> torch.Tensor:
+    """The majority filter of ``masks`` ``(..., H, W)``: each pixel takes the label of more than half of the
+    pixels within ``radius`` of it (a disc; beyond the image counts as background), the binary median a
+    segmentation cleans ragged outlines and specks with; same shape. A disc holds an odd number of pixels, so
+    there is no tie; below 1 px nothing changes."""
+    if radius < 1:
+        return masks.clone()
+    kernel = disc(radius)
+    k = kernel.shape[0] // 2
+    flat = masks.reshape(-1, 1, *masks.shape[-2:]).to(torch.float32)
+    votes = torch.nn.functional.conv2d(flat, kernel[None, None], padding=k)  # whole numbers, exact in float32
+    return (2 * votes > float(kernel.sum())).reshape(masks.shape)
+
+
 def boundary_band(masks: torch.Tensor, band: float) -> torch.Tensor:
     """Pixels within ``band`` pixels of the silhouette boundary, on either side: a pixel whose nearest pixel of the
     other label is at most ``band + 0.5`` away (the boundary runs half a pixel from each of its pixels)."""

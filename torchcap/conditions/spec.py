@@ -28,7 +28,14 @@ class Condition:
         calib_pos_mm: RMS length (mm) of each camera's position error.
         calib_focal_pct: standard deviation (percent) of each camera's focal-length error.
         sync_frames: each camera fires this fraction of a frame early or late at most (uniform, fixed per camera).
-        clothing_mm: the rendered subject is this much wider than the model on trunk and thighs.
+        clothing_mm: the rendered subject is this much wider than the model on trunk and thighs (mm,
+            :mod:`~torchcap.conditions.clothing`).
+        clean_px: what the studio does about ragged outlines and specks: every mask, as segmented, goes
+            through a majority filter of this radius (pixels, :func:`~torchcap.conditions.masks.majority`; 1.5 is
+            the 3 x 3 median) before carving and fitting; 0: none.
+        tolerance_px: how far (pixels) the studio expects its silhouettes and calibration to be off: the
+            improved objective's containment term counts a dummy surface point only beyond this distance outside
+            a silhouette (:func:`torchcap.fitting.targets.silhouette_distance_maps`); 0: the strict term.
         seed: the seed of every random draw.
     """
 
@@ -42,6 +49,8 @@ class Condition:
     calib_focal_pct: float = 0.0
     sync_frames: float = 0.0
     clothing_mm: float = 0.0
+    clean_px: float = 0.0
+    tolerance_px: float = 0.0
     seed: int = 0
 
     @property
@@ -50,7 +59,8 @@ class Condition:
 
     @property
     def changes_masks(self) -> bool:
-        return bool(self.mask_jitter_px or self.mask_erode_px or self.holes or self.shadow_m or self.drop)
+        return bool(self.mask_jitter_px or self.mask_erode_px or self.holes or self.shadow_m or self.drop
+                    or self.clean_px)
 
     @property
     def changes_calibration(self) -> bool:
@@ -69,10 +79,11 @@ IDEAL = Condition()
 
 #: keys that must not be negative (``mask_erode_px`` may be: dilation)
 _NON_NEGATIVE = ("mask_jitter_px", "holes", "shadow_m", "drop", "calib_rot_deg", "calib_pos_mm", "calib_focal_pct",
-                 "sync_frames", "clothing_mm", "seed")
+                 "sync_frames", "clothing_mm", "clean_px", "tolerance_px", "seed")
 _UPPER = {"holes": (1.0, "below 1 (the fraction of the silhouette removed)"),
           "drop": (1.0, "below 1 (a probability; 1 would leave no camera)"),
-          "sync_frames": (1.0, "at most 1 frame"), "calib_focal_pct": (50.0, "below 50 %")}
+          "sync_frames": (1.0, "at most 1 frame"), "calib_focal_pct": (50.0, "below 50 %"),
+          "clothing_mm": (100.0, "below 100 mm (a coat, not a costume)")}
 
 
 def condition_from_table(table: object, where: str) -> Condition:

@@ -40,8 +40,10 @@ class FitTargets:
         return FitTargets(self.points[rows], self.valid[rows], self.distance_maps, view, self.rigs)
 
 
-def silhouette_distance_maps(masks: torch.Tensor) -> torch.Tensor:
-    """``(*, H, W)`` booleans to float32 distance (pixels) to the nearest set pixel (0 where set, 0 if none is set)."""
+def silhouette_distance_maps(masks: torch.Tensor, tolerance_px=0.0) -> torch.Tensor:
+    """``(V, *, H, W)`` booleans to float32 distance (pixels) to the nearest set pixel (0 where set, 0 if none is
+    set), less ``tolerance_px`` (one number, or ``(V,)`` one per view), floored at 0: a pixel within the tolerance
+    of a silhouette counts as on it."""
     from scipy.ndimage import distance_transform_edt
 
     flat = masks.reshape(-1, *masks.shape[-2:]).numpy()
@@ -49,18 +51,24 @@ def silhouette_distance_maps(masks: torch.Tensor) -> torch.Tensor:
     for i, m in enumerate(flat):
         if m.any():
             out[i] = distance_transform_edt(~m)
-    return torch.from_numpy(out).reshape(masks.shape)
+    maps = torch.from_numpy(out).reshape(masks.shape)
+    tolerance = torch.as_tensor(tolerance_px, dtype=torch.float32).reshape(-1)
+    if not bool((tolerance == 0).all()):
+        maps = (maps - tolerance.reshape(-1, *(1,) * (maps.dim() - 1))).clamp_min(0)
+    return maps
 
 
 def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch | None = None,
-                 view: list[int] | None = None, connected: bool = True) -> FitTargets:
+                 view: list[int] | None = None, connected: bool = True, tolerance_px=0.0) -> FitTargets:
     """Pad the boundary centres of ``B`` hulls into :class:`FitTargets`.
 
     ``masks`` ``(V, C, H, W)``, ``rigs`` and ``view`` (one entry per hull) are needed by the
-    improved objective only. With ``connected`` (the default) each hull is first cut to its
-    component of largest volume (:meth:`torchcap.carving.carve.Hull.connected`): the paper's tracker grows
-    the boundary from a seed on the previous frame's boundary (section 3.3), so it never sees the
-    phantom volumes that are not joined to the body; ``False`` fits every component.
+    improved objective only; ``tolerance_px`` (one number or one per view) is how far outside a view's
+    silhouettes its containment term starts to count (:func:`silhouette_distance_maps`). With ``connected``
+    (the default) each hull is first cut to its component of largest volume
+    (:meth:`torchcap.carving.carve.Hull.connected`): the paper's tracker grows the boundary from a seed on the
+    previous frame's boundary (section 3.3), so it never sees the phantom volumes that are not joined to the
+    body; ``False`` fits every component.
     """
     if connected:
         hulls = [h.connected() for h in hulls]
@@ -73,7 +81,7 @@ def make_targets(hulls: list, masks: torch.Tensor | None = None, rigs: RigBatch 
         valid[b, :k] = True
     if masks is None:
         return FitTargets(points, valid)
-    maps = silhouette_distance_maps(masks)
+    maps = silhouette_distance_maps(masks, tolerance_px)
     return FitTargets(points, valid, maps, torch.tensor(view, dtype=torch.long), rigs)
 
 

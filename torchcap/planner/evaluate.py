@@ -98,7 +98,8 @@ def _screen_batch(config: PlanConfig, rigs: list[Rig], body=None) -> ScreenResul
         masks, given, missing, truth, starts = _views(config, body, rigs, motion)
         batch = RigBatch.stack(given, list(missing))
         hulls = [h.connected() for h in carve(masks, batch, [grid])]
-        targets = (make_targets(hulls, masks, batch, list(range(len(hulls))), connected=False) if needs_silhouettes
+        targets = (make_targets(hulls, masks, batch, list(range(len(hulls))), connected=False,
+                                tolerance_px=config.condition_set.tolerance_px) if needs_silhouettes
                    else make_targets(hulls, connected=False))
         fitted = fit(body, starts, targets, fit_config).poses
         per_view = body.errors(truth, fitted)["posture_error_mm"].to(torch.float64)

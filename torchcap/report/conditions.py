@@ -21,7 +21,8 @@ BUDGETS_MM = (2.0, 5.0)
 _MAGNITUDES = [f.name for f in fields(Condition) if f.name != "seed"]
 _UNITS = {"mask_jitter_px": "px", "mask_erode_px": "px", "holes": "of the area", "shadow_m": "m",
           "drop": "probability", "calib_rot_deg": "degrees", "calib_pos_mm": "mm", "calib_focal_pct": "%",
-          "sync_frames": "frames", "clothing_mm": "mm"}
+          "sync_frames": "frames", "clothing_mm": "mm", "clean_px": "px",
+          "tolerance_px": "px"}
 
 
 def curves(sets: dict[str, Condition]) -> dict[str, tuple[str, dict[str, float]]]:

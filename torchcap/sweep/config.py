@@ -423,6 +423,7 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
     if not isinstance(rows, int) or isinstance(rows, bool) or rows < 0:
         _fail(where, "run.rows_per_task", f"must be a whole number >= 0 (0: all rows of a motion), got {rows!r}")
     sets = parse_conditions(raw.get("conditions"), raw.get("condition"), where)
+    _check_clothing(sets, subjects, body, where)
     config = SweepConfig(motions=motions, rigs=rigs, voxel_mm=voxels, body=body, bounds=bounds,
                          image_size=(size[0], size[1]), frames=frames, components=components, objectives=objectives,
                          fit=fit, rows_per_task=rows, conditions=tuple(sets),
@@ -500,6 +501,25 @@ def _parse_subjects(raw, body: str, where: str) -> tuple[tuple[str, Any], ...]:
             _fail(where, "subjects", f"two subjects are labelled {label!r} (give one a name = \"...\")")
         out[label] = spec
     return tuple(out.items())
+
+
+def _check_clothing(sets: dict, subjects: tuple, body: str, where: str) -> None:
+    """Every subject wearing each set's clothing is still a body (:mod:`torchcap.conditions.clothing`)."""
+    from torchcap.bodies import make
+    from torchcap.bodies.shape import subject_shape
+    from torchcap.conditions.clothing import clothed_shape
+
+    layout = make(body).shape_layout
+    for name, condition in sets.items():
+        if not condition.clothing_mm:
+            continue
+        if layout is None:
+            _fail(where, f"condition.{name}.clothing_mm", f"the {body} body has one size: it cannot be clothed")
+        assert layout is not None
+        for label, spec in subjects:
+            shape = layout.nominal_tensor() if spec == "nominal" else subject_shape(layout, spec)
+            layout.check(clothed_shape(layout.names, shape, condition.clothing_mm),
+                         f"{where}: condition {name}, subject {label!r} clothed")
 
 
 def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, ...], dict]:

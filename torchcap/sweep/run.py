@@ -267,7 +267,9 @@ def _capture_unit(config, unit: Unit, body, prepared: list[Prepared], checkpoint
                                    [prepared[i].gone(st, f) for i, st in names])
             masks = _stack_masks([prepared[i].masks[f] for i in live[f]])
             view = [names.index((i, (r, c))) for i in live[f] for r, _, c in tasks[i].groups]
-            yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False)
+            tolerance = [config.condition(c).tolerance_px for _, (_, c) in names]
+            yield rows[f], make_targets(hs, masks[:, :batch.n_cameras], batch, view, connected=False,
+                                        tolerance_px=tolerance)
 
     unsaved: list[int] = []  # rows of the frames recorded since the last checkpoint
 

@@ -286,6 +286,7 @@ class MeshDummy(Body):
         self.rest_ends = torch.tensor([s.end for s in SEGMENTS], dtype=DTYPE)
         self._shape = SHAPE.nominal_tensor() if shape is None else torch.as_tensor(shape, dtype=DTYPE).clone()
         self._scales = None
+        self._skeleton_of: torch.Tensor | None = None  # the shape whose skeleton a dressed dummy keeps
         if shape is not None and not torch.equal(self._shape, SHAPE.nominal_tensor()):
             if self._shape.shape != (SHAPE.size,):
                 raise ValueError(f"a mesh dummy's shape has {SHAPE.size} dimensions, got {tuple(self._shape.shape)}")
@@ -307,6 +308,16 @@ class MeshDummy(Body):
 
     def with_shape(self, shape: torch.Tensor) -> MeshDummy:
         return MeshDummy(shape)
+
+    def dressed(self, shape: torch.Tensor) -> MeshDummy:
+        """The surface of ``shape`` (this dummy's lengths, other widths) on this dummy's skeleton: the trunk's
+        width scales the shoulders and neck it carries apart, which clothes do not."""
+        if not torch.equal(torch.as_tensor(shape, dtype=DTYPE)[_LENGTHS], self._shape[_LENGTHS]):
+            raise ValueError("a dressed dummy keeps its lengths: only widths may differ")
+        out = MeshDummy(shape)
+        out.rest_joints, out.rest_ends, out.lengths = self.rest_joints, self.rest_ends, self.lengths
+        out._skeleton_of = self._shape
+        return out
 
     # --- postures -------------------------------------------------------------------------
     def parameter_names(self) -> list[str]:
@@ -386,7 +397,8 @@ class MeshDummy(Body):
         key = "".join([inspect.getsource(inspect.getmodule(MeshDummy)),  # type: ignore[arg-type]
                        inspect.getsource(mesh_distances),
                        hashlib.sha256(SURFACE_FILE.read_bytes()).hexdigest(), repr(FIELD_SPACING),
-                       "" if self._scales is None else repr(self._shape.tolist())])
+                       "" if self._scales is None else repr(self._shape.tolist()),
+                       "" if self._skeleton_of is None else f"on {self._skeleton_of.tolist()!r}"])
         return cache.tensors("mesh-dummy", key, self._build_geometry)
 
     @cached_property
@@ -777,6 +789,10 @@ SHAPE = ShapeLayout(
     vertical=(("shank_length", 0.5 / 0.415), ("thigh_length", 0.45 / 0.42), ("pelvis_length", 1.0),
               ("trunk_length", 1.0), ("head_length", 1.0)))
 MeshDummy.shape_layout = SHAPE
+
+
+#: the indices of the length dimensions in :data:`SHAPE`
+_LENGTHS = torch.tensor([i for i, n in enumerate(SHAPE.names) if n.endswith("_length")])
 
 
 def segment_scales(shape: torch.Tensor) -> torch.Tensor:
