@@ -51,9 +51,13 @@ def majority(masks: torch.Tensor, radius: float) -> torch.Tensor:
         return masks.clone()
     kernel = disc(radius)
     k = kernel.shape[0] // 2
-    flat = masks.reshape(-1, 1, *masks.shape[-2:]).to(torch.float32)
-    votes = torch.nn.functional.conv2d(flat, kernel[None, None], padding=k)  # whole numbers, exact in float32
-    return (2 * votes > float(kernel.sum())).reshape(masks.shape)
+    h, w = masks.shape[-2:]
+    padded = torch.nn.functional.pad(masks.to(torch.int16), (k, k, k, k))
+    votes = torch.zeros(masks.shape, dtype=torch.int16)
+    # one shifted sum per offset of the disc: exact counts, several times faster than a one-channel conv2d
+    for dy, dx in kernel.nonzero().tolist():
+        votes += padded[..., dy:dy + h, dx:dx + w]
+    return 2 * votes > int(kernel.sum())
 
 
 def boundary_band(masks: torch.Tensor, band: float) -> torch.Tensor:
