@@ -248,6 +248,17 @@ def test_clothing_widens_the_trunk_and_thighs_on_the_same_skeleton(name):
         seg = body.vertex_segments
         moved = (worn.rest_vertices - body.rest_vertices).norm(dim=-1)
         assert moved[~torch.isin(seg, torch.tensor(widened))].max() == 0 and moved.max() > 0.005
+        for j, ratio in zip(widened, (37 / 35, 16 / 14, 16 / 14)):
+            axis = body.rest_ends[j] - body.rest_joints[j]
+            axis = axis / axis.norm()
+
+            def off_axis(vertices):
+                rel = vertices[seg == j] - body.rest_joints[j]
+                return (rel - (rel @ axis)[:, None] * axis).norm(dim=-1)
+
+            plain_d, worn_d = off_axis(body.rest_vertices), off_axis(worn.rest_vertices)
+            far = plain_d > 1e-3
+            assert torch.allclose(worn_d[far] / plain_d[far], torch.tensor(ratio, dtype=plain_d.dtype)), names[j]
     rig = preset_rigs("P1+top", motion)[0]
     plain = render(body, motion, [0, 1], [rig] * 2)
     dressed = render(body, motion, [0, 1], [rig] * 2, Condition(clothing_mm=20.0), "P1+top")
