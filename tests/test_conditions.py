@@ -249,14 +249,7 @@ def test_clothing_widens_the_trunk_and_thighs_on_the_same_skeleton(name):
         moved = (worn.rest_vertices - body.rest_vertices).norm(dim=-1)
         assert moved[~torch.isin(seg, torch.tensor(widened))].max() == 0 and moved.max() > 0.005
         for j, ratio in zip(widened, (37 / 35, 16 / 14, 16 / 14)):
-            axis = body.rest_ends[j] - body.rest_joints[j]
-            axis = axis / axis.norm()
-
-            def off_axis(vertices):
-                rel = vertices[seg == j] - body.rest_joints[j]
-                return (rel - (rel @ axis)[:, None] * axis).norm(dim=-1)
-
-            plain_d, worn_d = off_axis(body.rest_vertices), off_axis(worn.rest_vertices)
+            plain_d, worn_d = (_off_axis(body, b.rest_vertices[seg == j], j) for b in (body, worn))
             far = plain_d > 1e-3
             assert torch.allclose(worn_d[far] / plain_d[far], torch.tensor(ratio, dtype=plain_d.dtype)), names[j]
     rig = preset_rigs("P1+top", motion)[0]
@@ -266,6 +259,14 @@ def test_clothing_widens_the_trunk_and_thighs_on_the_same_skeleton(name):
     assert (plain & ~dressed).sum() <= (0 if name == "simple" else 1e-3 * plain.sum())
     assert (dressed & ~plain).sum() > 0.03 * plain.sum()
     assert clothed(body, 0.0) is body
+
+
+def _off_axis(body, vertices: torch.Tensor, j: int) -> torch.Tensor:
+    """``(V,)`` distance of rest ``vertices`` ``(V, 3)`` from the axis of ``body``'s segment ``j``."""
+    axis = body.rest_ends[j] - body.rest_joints[j]
+    axis = axis / axis.norm()
+    rel = vertices - body.rest_joints[j]
+    return (rel - (rel @ axis)[:, None] * axis).norm(dim=-1)
 
 
 def test_clothing_refused_beyond_a_body():
