@@ -284,13 +284,13 @@ def test_step_defaults_per_objective():
     """The presets, written out by hand: each (body, objective) resolves to these values, and given values win."""
     plain = {"lr": 0.015, "lr_decay": 0.98, "rel_tol": 1e-3, "patience": 10, "max_iterations": 150,
              "adam_eps": 1e-8, "predict": False, "containment_weight": 10.0, "containment_huber_m": 0.0,
-             "weights": None}
+             "weights": None, "optimiser": "adam"}
     improved = {**plain, "lr": 0.01, "lr_decay": 1.0, "predict": True}
     expected = {
         ("simple", "paper"): plain,
         ("simple", "axis"): plain,
         ("simple", "improved"): {**improved, "containment_weight": 30.0, "containment_huber_m": 0.01,
-                                 "rel_tol": 1e-4, "patience": 20, "max_iterations": 300},
+                                 "rel_tol": 1e-4, "patience": 20, "max_iterations": 300, "optimiser": "lm"},
         ("mesh", "paper"): {**plain, "lr": 0.03, "lr_decay": 1.0, "rel_tol": 3e-5, "patience": 15,
                             "max_iterations": 250, "adam_eps": 1e-3, "weights": (0.5, 0.5) + (1.0,) * 13},
         ("mesh", "axis"): {**plain, "adam_eps": 1e-3},
@@ -313,7 +313,7 @@ def test_step_defaults_per_objective():
     from torchcap.fitting.objectives import get
 
     costs = {(b, o): get(o).relative_cost(b) for b in ("simple", "mesh") for o in ("paper", "axis", "improved")}
-    assert costs == {("simple", "paper"): 1.0, ("simple", "axis"): 1.0, ("simple", "improved"): 4.0,
+    assert costs == {("simple", "paper"): 1.0, ("simple", "axis"): 1.0, ("simple", "improved"): 0.6,
                      ("mesh", "paper"): 1.0, ("mesh", "axis"): 1.0, ("mesh", "improved"): 0.9}
     with pytest.raises(TorchcapError, match="objective must be one of paper, axis, improved"):
         FitConfig(objective="nope").validate()

@@ -96,8 +96,10 @@ def bench_carve(repeats: int = 5, voxels_mm=(50, 35, 20, 10), batch: int = 16, r
     return "\n".join(rows)
 
 
-def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improved")) -> str:
-    """Fit time per (rig, frame), walk, 35 mm, a batch of 6 five-camera rigs tracked over the 42 frames."""
+def bench_fit(repeats: int = 1, voxel_mm: int = 35,
+              objectives=("paper", "improved", "paper:lm", "improved:adam")) -> str:
+    """Fit time per (rig, frame), walk, 35 mm, a batch of 6 five-camera rigs tracked over the 42 frames; each of
+    ``objectives`` is an objective with its default optimiser, or ``"objective:optimiser"``."""
     from torchcap.cameras.presets import preset_rigs
     from torchcap.fitting import FitConfig, capture, make_targets
     from torchcap.fitting import objective as objective_spec
@@ -111,9 +113,12 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
     sils = {n: render(body, poses, rigs[n]) for n in unique}
     grid = VoxelGrid.from_bounds(voxel_size=voxel_mm / 1000)
     hulls = {n: carve(sils[n], RigBatch.stack(rigs[n]), [grid]) for n in unique}
-    rows = ["| objective | ms per (rig, frame), fit only (median over frames) | ms per (rig, frame), whole sequence "
-            "| iterations per frame (mean) | P1+top mean error (mm) |", "| --- | --- | --- | --- | --- |"]
-    for objective in objectives:
+    rows = ["| objective | optimiser | ms per (rig, frame), fit only (median over frames) | ms per (rig, frame), "
+            "whole sequence | iterations per frame (mean) | P1+top mean error (mm) |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    for spec in objectives:
+        objective, _, optimiser = spec.partition(":")
+        config = FitConfig(objective=objective, optimiser=optimiser or None)
         # B023: capture() below consumes frames() within this iteration
         def frames():
             for f in range(len(poses)):
@@ -126,12 +131,12 @@ def bench_fit(repeats: int = 1, voxel_mm: int = 35, objectives=("paper", "improv
                     yield make_targets(hs)
 
         start = time.perf_counter()
-        result = capture(body, frames(), 0.0, FitConfig(objective=objective))
+        result = capture(body, frames(), 0.0, config)
         total = 1000 * (time.perf_counter() - start) / len(poses) / len(names)
         median = statistics.median(result.fit_ms) / len(names)
         err = float(posture_error(body, poses, result.poses[:, 0]).mean())
-        rows.append(f"| {objective} | {median:.0f} | {total:.0f} | {result.iterations.double().mean():.0f} "
-                    f"| {err:.1f} |")
+        rows.append(f"| {objective} | {config.resolved(body.name).optimiser} | {median:.0f} | {total:.0f} "
+                    f"| {result.iterations.double().mean():.0f} | {err:.2f} |")
     return "\n".join(rows)
 
 

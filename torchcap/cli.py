@@ -526,16 +526,20 @@ def cmd_capture(args: argparse.Namespace) -> int:
     from torchcap.outputs import output_file
     from torchcap.progress import bar, echo
 
-    config = FitConfig(objective=args.objective, tracking=args.tracking, direction=args.direction)
+    config = FitConfig(objective=args.objective, tracking=args.tracking, direction=args.direction,
+                       optimiser=args.optimiser)
     config.validate()
     out = output_file(args.out, (".csv",))
     needs_silhouettes = objective(args.objective).needs_silhouettes
     if args.tolerance_px and not needs_silhouettes:
         raise TorchcapError(f"--tolerance-px: the {args.objective} objective reads no silhouette; it applies to an "
                             "objective that does (--objective improved)")
+    body = make(args.body)
+    if args.optimiser == "lm" and not body.linearises:
+        raise TorchcapError(f"--optimiser lm: the {args.body} body's hull distances do not linearise; use "
+                            "--optimiser adam")
     grid, rig0, found, frames, rigs, why = _read_layout(args)
     print(_layout_line("capturing", grid, len(rig0), frames, args.voxel, why), flush=True)
-    body = make(args.body)
 
     edges = []
 
@@ -623,7 +627,7 @@ def _capture_estimating_shape(args, body, targets, frames, config, out, rig0, ed
 
 def _add_capture(p) -> None:
     from torchcap.fitting import objective_names
-    from torchcap.fitting.config import DIRECTIONS, TRACKERS
+    from torchcap.fitting.config import DIRECTIONS, OPTIMISERS, TRACKERS
 
     _add_layout_arguments(p)
     p.add_argument("--heading", required=True, type=float, help="the subject's initial heading in degrees (0 = +x)")
@@ -634,6 +638,9 @@ def _add_capture(p) -> None:
                    help="hypotheses: several postures per frame, lost limbs re-fitted, the path decided over the "
                         "sequence (frames are written once decided); paper: the paper's procedure, one posture, "
                         "each frame from the last (default: hypotheses)")
+    p.add_argument("--optimiser", choices=OPTIMISERS, default=None,
+                   help="lm: Levenberg-Marquardt once near the answer (the paper and improved objectives, simple "
+                        "body); adam: Adam's steps (default: the objective's preset)")
     p.add_argument("--direction", choices=DIRECTIONS, default="forward",
                    help="both: start at the frame whose hull spreads furthest and track forwards and backwards "
                         "(default: forward)")

@@ -108,6 +108,15 @@ class HullDistance(abc.ABC):
         ``exact``: no shortcut a stateful implementation may take between its searches (final values).
         """
 
+    def linearised(self, skeleton) -> tuple[Closest, torch.Tensor]:
+        """Each centre's assigned segment and signed distance (no gradients), and ``(P, 6)`` the distance's
+        derivative with respect to a twist of that segment (rotation ``omega`` about the world origin, then shift
+        ``v``): what a Levenberg-Marquardt fit needs (:mod:`torchcap.fitting.lm`). Bodies that have it set
+        :attr:`Body.linearises`."""
+        from torchcap.errors import TorchcapError
+
+        raise TorchcapError("this body's hull distances have no linearisation: fit it with optimiser = \"adam\"")
+
     def carry_to(self, other: Self, keep: torch.Tensor) -> None:  # noqa: B027 optional hook; default: no state
         """Hand the state of the centres ``keep`` ``(P,)`` (booleans) on to ``other``, built for them only."""
 
@@ -269,6 +278,28 @@ class Body(abc.ABC):
     @abc.abstractmethod
     def axis_radii(self) -> torch.Tensor:
         """``(J,)`` the radius the axis objective subtracts from distances to each segment's axis (m)."""
+
+    linearises: ClassVar[bool] = False
+    """Its :meth:`hull_distance` gives :meth:`HullDistance.linearised`, so it can be fitted with
+    ``optimiser = "lm"``."""
+
+    def segment_twists(self, poses: torch.Tensor) -> torch.Tensor:
+        """``(B, J, 6, P)`` each segment's motion per posture parameter, as a twist: the world angular velocity
+        ``omega`` and the velocity ``v`` of the point at the world origin, so that a point ``x`` moving with the
+        segment moves by ``omega x x + v``. This default differentiates :meth:`forward` in forward mode
+        (``torch.func.jacfwd``); a body may write it out."""
+        from torch.func import jacfwd, vmap
+
+        def frames_and_starts(pose):
+            skeleton = self(pose[None])
+            return skeleton.frames[0], skeleton.starts[0]
+
+        d_frames, d_starts = vmap(jacfwd(frames_and_starts))(poses)  # (B, J, 3, 3, P), (B, J, 3, P)
+        skeleton = self(poses)
+        spin = torch.einsum("bjikp,bjlk->bjilp", d_frames, skeleton.frames)  # dF F^T: skew, omega in it
+        omega = torch.stack([spin[:, :, 2, 1], spin[:, :, 0, 2], spin[:, :, 1, 0]], 2)  # (B, J, 3, P)
+        velocity = d_starts - torch.linalg.cross(omega, skeleton.starts[..., None].expand_as(omega), dim=2)
+        return torch.cat([omega, velocity], 2)
 
     def first_frame_starts(self, start: torch.Tensor) -> list[torch.Tensor]:
         """Further ``(B, P)`` starts of a capture's first frame besides ``start`` (the standing posture)."""

@@ -9,6 +9,7 @@ import torch
 from torchcap.errors import TorchcapError
 
 TRACKERS = ("hypotheses", "paper")
+OPTIMISERS = ("adam", "lm")
 RECOVERIES = ("surface", "hull", "off")
 DIRECTIONS = ("forward", "both")
 
@@ -54,6 +55,15 @@ class FitConfig:
     """Surface points per segment for the containment term."""
     adam_eps: float | None = None
     """Adam's ``eps``; None: the preset's."""
+    optimiser: str | None = None
+    """What minimises a frame's objective once near the answer: ``"adam"`` (steps of ``lr``), or ``"lm"``
+    (Levenberg-Marquardt on the objective's residuals, :mod:`torchcap.fitting.lm`: a few dozen iterations where Adam
+    takes hundreds; the paper and improved objectives on a body that :attr:`~torchcap.bodies.base.Body.linearises`).
+    A first frame's coarse stage from the standing posture is always Adam's. None: the preset's."""
+    lm_iterations: int = 40
+    """Iteration cap of a Levenberg-Marquardt fit (each iteration one linearisation; at most ``max_iterations``)."""
+    lm_patience: int = 3
+    """A Levenberg-Marquardt fit stops after this many iterations without a fall of ``rel_tol``."""
     predict: bool | None = None
     """Each tracked frame is also fitted from the constant-velocity prediction ``2 x[t-1] - x[t-2]`` (in the
     same batch) and the fit with the lower objective is kept. None: the preset's."""
@@ -109,6 +119,11 @@ class FitConfig:
             raise TorchcapError("lr_decay must be in (0, 1]")
         if self.weights is not None and (len(self.weights) == 0 or any(not (w > 0) for w in self.weights)):
             raise TorchcapError("weights must be positive numbers, one per segment")
+        if self.optimiser is not None and self.optimiser not in OPTIMISERS:
+            raise TorchcapError(f"unknown optimiser {self.optimiser!r}; choose one of: {', '.join(OPTIMISERS)}")
+        if self.optimiser == "lm" and self.objective == "axis":
+            raise TorchcapError("optimiser = \"lm\" fits the paper and improved objectives; the axis objective needs "
+                                "\"adam\"")
         if self.tracking not in TRACKERS:
             raise TorchcapError(f"unknown tracking {self.tracking!r}; choose one of: {', '.join(TRACKERS)}")
         if not self.margin >= 0:
@@ -133,6 +148,7 @@ class FitConfig:
             value = getattr(self, name)
             if value is not None and not value > 0:
                 raise TorchcapError(f"{name} must be positive")
-        for name in ("max_iterations", "max_iterations_first", "patience", "hypotheses", "prune_frames"):
+        for name in ("max_iterations", "max_iterations_first", "patience", "hypotheses", "prune_frames",
+                     "lm_iterations", "lm_patience"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise TorchcapError(f"{name} must be at least 1")

@@ -33,6 +33,7 @@ from torchcap.bodies.base import Closest, detached, huber_square
 from torchcap.bodies.frames import safe_norm
 from torchcap.errors import TorchcapError
 from torchcap.fitting import presets
+from torchcap.fitting.lm import Normal, huber_weight, point_twists, segment_sums
 
 
 class FrameLoss:
@@ -97,6 +98,25 @@ class FrameLoss:
         skeleton = self.body(poses)
         return self._loss(skeleton, self._closest(skeleton, exact))
 
+    def normal(self, poses: torch.Tensor) -> Normal:
+        """The objective at ``poses`` ``(B, P)`` and its Gauss-Newton system per segment (:mod:`torchcap.fitting.lm`),
+        without gradients."""
+        closest, twist = self.surface.linearised(self.body(poses))
+        return self._hull_normal(closest, twist, 0.0)
+
+    def _hull_normal(self, closest: Closest, twist: torch.Tensor, tau: float) -> Normal:
+        """The hull term's :class:`Normal`: each centre's signed distance to its segment, squared (Huber beyond
+        ``tau`` outside, if not 0), weighted by its segment's weight over its row's count."""
+        signed = closest.signed
+        assert signed is not None, "a linearised hull distance carries signed distances"
+        n_seg = self.body.n_segments
+        alpha = self.weights[closest.segment] / self.count[self.rows]
+        cost = signed * signed if tau == 0 else huber_square(signed, tau)
+        hessian, gradient = segment_sums(self.rows * n_seg + closest.segment, self.n_rows * n_seg,
+                                         alpha * huber_weight(signed, tau), signed, twist)
+        return Normal(self._row_sum(alpha * cost), hessian.reshape(self.n_rows, n_seg, 6, 6),
+                      gradient.reshape(self.n_rows, n_seg, 6))
+
     def final(self, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The exact objective ``(B,)`` and the paper's D ``(B,)`` of final postures, from one search of the
         closest surfaces where the objective measures surfaces."""
@@ -132,6 +152,9 @@ class AxisLoss(FrameLoss):
         d = (assigned_axis_distance(skeleton, self.points, self.rows, j) - self.radii[j]).abs()
         return Closest(d * d, j)
 
+    def normal(self, poses: torch.Tensor) -> Normal:
+        raise TorchcapError("the axis objective has no Gauss-Newton form: fit it with optimiser = \"adam\"")
+
 
 class ImprovedLoss(FrameLoss):
     """The paper's hull term with a Huber kernel outside the body, plus silhouette containment."""
@@ -161,11 +184,60 @@ class ImprovedLoss(FrameLoss):
         hull_term = self._row_sum(self.weights[closest.segment] * closest.huber(self.config.huber_m)) / self.count
         return hull_term + self.config.containment_weight * self._containment(skeleton)
 
+    def normal(self, poses: torch.Tensor) -> Normal:
+        skeleton = self.body(poses)
+        closest, twist = self.surface.linearised(skeleton)
+        return self._hull_normal(closest, twist, self.config.huber_m) + self._containment_normal(skeleton)
+
+    def _containment_normal(self, sk) -> Normal:
+        """:meth:`_containment` as a :class:`Normal`: each (camera, sample) residual is the sample's distance
+        outside the silhouette in metres, its derivative from autograd on the sample's own copy per camera."""
+        j, m = self.samples.shape[:2]
+        world = torch.einsum("bjck,jmk->bjmc", sk.frames, self.samples) + sk.starts[:, :, None]  # (B, J, M, 3)
+        b, c = self.rigs.R.shape[:2]
+        with torch.enable_grad():
+            points = world[:, None].expand(b, c, j, m, 3).clone().requires_grad_(True)
+            u, v, depth = self._each_camera_pixels(points.reshape(b, c, j * m, 3))
+            metres = self._outside_metres(u, v, depth)  # (B, C, J M)
+            (gradient,) = torch.autograd.grad(metres.sum(), points)
+        metres = metres.detach().reshape(b, c, j, m)
+        tau = self.config.containment_huber_m
+        cost = metres * metres if tau == 0 else huber_square(metres, tau)
+        present = self.rigs.camera_mask.to(metres.dtype)  # (B, C)
+        scale = self.config.containment_weight / (present.sum(1) * j * m).clamp_min(1)  # (B,)
+        weight = (present * scale[:, None])[:, :, None, None] * huber_weight(metres, tau)  # (B, C, J, M)
+        twist = point_twists(points.detach(), gradient)  # (B, C, J, M, 6)
+        hessian = torch.einsum("bcjm,bcjmk,bcjml->bjkl", weight, twist, twist)
+        grad = torch.einsum("bcjm,bcjmk->bjk", weight * metres, twist)
+        loss = (cost * present[:, :, None, None]).sum((1, 2, 3)) * scale
+        return Normal(loss, hessian, grad)
+
+    def _each_camera_pixels(self, points: torch.Tensor):
+        """``u``, ``v`` and depth ``(B, C, P)`` of world points given per camera ``(B, C, P, 3)`` (any lens)."""
+        from torchcap.cameras.projection import distort, perspective, pixel_coordinates
+
+        cam = torch.einsum("bcik,bcpk->bcpi", self.rigs.R, points) + self.rigs.t[:, :, None, :]
+        xy = perspective(cam)
+        if self.rigs.has_distortion:
+            xy = distort(xy, self.rigs.dist, self.rigs.fisheye)
+        u, v = pixel_coordinates(xy, self.rigs.K)
+        return u, v, cam[..., 2]
+
     def _containment(self, sk) -> torch.Tensor:
         """Mean squared distance (m^2) of dummy surface points outside the silhouettes, over cameras; beyond
         ``containment_huber_m`` (if not 0) a point's cost grows linearly; ``containment_band_px`` pixels outside
         are tolerated."""
         u, v, depth = self._sample_pixels(sk) if self.linear_cameras else self._sample_pixels_reference(sk)
+        p = u.shape[2]
+        metres = self._outside_metres(u, v, depth)
+        tau = self.config.containment_huber_m
+        cost = metres * metres if tau == 0 else huber_square(metres, tau)
+        present = self.rigs.camera_mask[..., None].to(u.dtype)
+        return (cost * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
+
+    def _outside_metres(self, u: torch.Tensor, v: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        """``(B, C, P)`` how far outside each camera's silhouette (less the band) points at pixels ``u``, ``v``
+        and ``depth`` ``(B, C, P)`` lie, in metres at their depth."""
         b, c, p = u.shape
         h, w = self.maps_rows.shape[-2:]
         sizes = self.rigs.sizes.to(u.dtype)  # (B, C, 2)
@@ -179,11 +251,7 @@ class ImprovedLoss(FrameLoss):
         band = self.config.containment_band_px
         if band:
             px = torch.relu(px - band)
-        metres = px * depth.clamp_min(1e-3) / self.focal[..., None]
-        tau = self.config.containment_huber_m
-        cost = metres * metres if tau == 0 else huber_square(metres, tau)
-        present = self.rigs.camera_mask[..., None].to(u.dtype)
-        return (cost * present).sum((1, 2)) / (present.sum((1, 2)) * p).clamp_min(1)
+        return px * depth.clamp_min(1e-3) / self.focal[..., None]
 
     def _sample_pixels(self, sk):
         """Pixel coordinates ``u``, ``v`` and depth, each ``(B, C, P)``, of the dummy's surface samples in every

@@ -1,4 +1,5 @@
-"""Batched Adam fits with per-row stopping: ``B`` rows (hulls, starts) fitted at once.
+"""Batched fits with per-row stopping: ``B`` rows (hulls, starts) fitted at once, by Adam or, near the answer, by
+Levenberg-Marquardt (``FitConfig.optimiser``, :mod:`torchcap.fitting.lm`).
 
 A row stops once its objective has not fallen below ``(1 - rel_tol)`` times its best value for
 ``patience`` consecutive steps, or at ``max_iterations``; stopped rows keep their best posture while
@@ -14,7 +15,9 @@ from dataclasses import dataclass, replace
 
 import torch
 
+from torchcap.errors import TorchcapError
 from torchcap.fitting.config import FitConfig
+from torchcap.fitting.lm import lm_stage
 from torchcap.fitting.objectives import FrameLoss, get
 from torchcap.fitting.targets import FitTargets, repeat_targets
 
@@ -77,6 +80,9 @@ def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first
         :class:`FitResult` with each row's best posture.
     """
     config = config.resolved(body.name)
+    if config.optimiser == "lm" and not body.linearises:
+        raise TorchcapError(f"the {body.name} body cannot be fitted with optimiser = \"lm\" (its hull distances have "
+                            "no linearisation); use \"adam\"")
     spec = get(config.objective)
     objective = spec.loss(body, targets, config)
     poses = body.clamp(init.to(torch.float64)).to(config.dtype)
@@ -96,8 +102,12 @@ def _fit(body, init: torch.Tensor, targets: FitTargets, config: FitConfig, first
             pull = (body(prior.to(config.dtype)).ends, config.temporal * targets.counts.to(config.dtype))
     for k, (stage_objective, lr, cap) in enumerate(stages):
         tracking_stage = k == len(stages) - 1
-        poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config,
-                             pull if tracking_stage else None)
+        if tracking_stage and config.optimiser == "lm":
+            poses, steps = lm_stage(body, stage_objective, poses, targets.counts > 0,
+                                    min(int(cap or config.lm_iterations), config.lm_iterations), config, pull)
+        else:
+            poses, steps = _adam(body, stage_objective, poses, targets.counts > 0, lr, cap, config,
+                                 pull if tracking_stage else None)
         iterations += steps
     with torch.no_grad():
         final_loss, D = objective.final(poses)

@@ -22,7 +22,7 @@ class Preset:
 
 
 _PLAIN = {"lr_decay": 0.98, "lr": 0.015, "rel_tol": 1e-3, "patience": 10, "max_iterations": 150, "adam_eps": 1e-8,
-          "predict": False, "containment_weight": 10.0, "containment_huber_m": 0.0}
+          "predict": False, "containment_weight": 10.0, "containment_huber_m": 0.0, "optimiser": "adam"}
 
 PRESETS: dict[tuple[str, str], Preset] = {
     # the paper's rule: start each frame from the last; a decaying step keeps accuracy at less time
@@ -30,9 +30,10 @@ PRESETS: dict[tuple[str, str], Preset] = {
     ("*", "axis"): Preset(_PLAIN, 1.0),
     # the improved objective loses accuracy with a decaying step; it gains from the constant-velocity start
     ("*", "improved"): Preset({**_PLAIN, "lr": 0.01, "lr_decay": 1.0, "predict": True}, 4.0),
-    # the simple dummy's improved objective: a stronger, Huber-capped containment term and a stricter stop
+    # the simple dummy's improved objective: a stronger, Huber-capped containment term and a stricter stop, fitted by
+    # Levenberg-Marquardt once near the answer (the same accuracy at a fifth of Adam's time, docs/performance.md)
     ("simple", "improved"): Preset({"containment_weight": 30.0, "containment_huber_m": 0.01, "rel_tol": 1e-4,
-                                    "patience": 20, "max_iterations": 300}),
+                                    "patience": 20, "max_iterations": 300, "optimiser": "lm"}, 0.6),
     # the mesh dummy's paper objective: a larger constant step, a later stop, pelvis and trunk weighted 0.5;
     # Adam's eps near the gradients' scale damps the near-symmetric capsules' twists
     ("mesh", "paper"): Preset({"lr": 0.03, "lr_decay": 1.0, "rel_tol": 3e-5, "patience": 15, "max_iterations": 250,

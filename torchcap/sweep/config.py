@@ -412,6 +412,12 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
     shapes, shape_options = _parse_shape(fit_table, where, body)
     subjects = _parse_subjects(raw.get("subjects", ["nominal"]), body, where)
     objectives, fit = _parse_fit(fit_table, where, len(segment_names(body)))
+    if fit.get("optimiser") == "lm":
+        from torchcap.bodies import make
+
+        if not make(body).linearises:
+            _fail(where, "fit.optimiser", f"\"lm\" needs a body whose hull distances linearise; the {body} body "
+                  "is fitted with \"adam\"")
     run = raw.get("run", {})
     if not isinstance(run, dict):
         _fail(where, "run", "must be a table")
@@ -540,11 +546,11 @@ def _parse_fit(fit: dict, where: str, n_segments: int = 14) -> tuple[tuple[str, 
                     or not all(isinstance(w, (int, float)) and not isinstance(w, bool) for w in value)):
                 _fail(where, "fit.weights", f"must be {n_segments} numbers, one per segment of the body, got {value!r}")
             value = [float(w) for w in value]
-        elif key in ("tracking", "direction", "recovery"):
+        elif key in ("tracking", "direction", "recovery", "optimiser"):
             if not isinstance(value, str):
                 _fail(where, f"fit.{key}", f"must be a name in quotes, got {value!r}")
         elif key in ("max_iterations", "max_iterations_first", "patience", "samples_per_segment", "hypotheses",
-                     "prune_frames", "window"):
+                     "prune_frames", "window", "lm_iterations", "lm_patience"):
             if not isinstance(value, int) or isinstance(value, bool):
                 _fail(where, f"fit.{key}", f"must be a whole number, got {value!r}")
         elif key == "predict":

@@ -6,7 +6,12 @@ import torch
 
 from torchcap.bodies.base import Closest, HullDistance, detached
 from torchcap.bodies.frames import to_local_padded
-from torchcap.bodies.simple.distances import assigned_sdf_rows, assigned_sdf_rows_reference, nearest_surface_local
+from torchcap.bodies.simple.distances import (
+    assigned_sdf_local_with_gradient,
+    assigned_sdf_rows,
+    assigned_sdf_rows_reference,
+    nearest_surface_local,
+)
 
 
 class SimpleHullDistance(HullDistance):
@@ -30,6 +35,18 @@ class SimpleHullDistance(HullDistance):
         else:
             s = assigned_sdf_rows(self.body, self.points, self.rows, skeleton, j, local)
         return Closest(s * s, j, signed=s)
+
+    def linearised(self, skeleton) -> tuple[Closest, torch.Tensor]:
+        """As :meth:`closest`, without gradients, with each distance's twist derivative (the written-out local
+        gradient turned into the world: a twist of the segment moves the centre, relative to it, the opposite way)."""
+        from torchcap.fitting.lm import point_twists
+
+        local = to_local_padded(self.homog, self.slots, skeleton)  # (P, J, 3)
+        j = nearest_surface_local(self.body, local)
+        local = local.gather(1, j[:, None, None].expand(-1, 1, 3))[:, 0]
+        s, gradient = assigned_sdf_local_with_gradient(self.body, local, j)
+        world = (skeleton.frames[self.rows, j] @ gradient[..., None])[..., 0]  # (P, 3)
+        return Closest(s * s, j, signed=s), -point_twists(self.points, world)
 
     def with_body(self, body) -> SimpleHullDistance:
         return SimpleHullDistance(body, self.points, self.rows, self.homog, self.slots)

@@ -223,6 +223,20 @@ def _level_table() -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
 
 
 _LEVEL_TABLE = _level_table()
+#: each angle's segment ``(29,)`` (the breast's three first), each non-breast segment's parent ``(13,)``, and
+#: which segments each angle moves ``(J, 29)``: its own and every one below it
+_ANGLE_SEGMENT = torch.tensor([0, 0, 0] + [j for j in range(1, N_SEGMENTS) for _ in range(2)])
+_PARENTS = torch.tensor([SEGMENTS[j].parent for j in range(1, N_SEGMENTS)])
+
+
+def _moves() -> torch.Tensor:
+    def below(j: int, k: int) -> bool:
+        return j == k or (SEGMENTS[j].parent >= 0 and below(SEGMENTS[j].parent, k))
+
+    return torch.tensor([[below(j, int(k)) for k in _ANGLE_SEGMENT] for j in range(N_SEGMENTS)])
+
+
+_MOVES = _moves()
 #: segment order from depth order (the breast, then every depth's segments): ``depth_ordered[:, _FROM_DEPTHS]``
 _FROM_DEPTHS = torch.argsort(torch.tensor([0] + [j for level in _LEVELS for j in level]))
 
@@ -259,6 +273,7 @@ class SimpleDummy(torch.nn.Module, Body):
     name = "simple"
     segment_names = SEGMENT_NAMES
     estimates_shape = True
+    linearises = True
 
     # buffers (registered in __init__)
     lower_limits: torch.Tensor
@@ -400,6 +415,33 @@ class SimpleDummy(torch.nn.Module, Body):
         from torchcap.bodies.simple.motions import motion
 
         return motion(name, self)
+
+    def segment_twists(self, poses: torch.Tensor) -> torch.Tensor:
+        """:meth:`Body.segment_twists` written out: angle ``k`` turns its segment and every segment below it about
+        its joint (the breast's about the root) with the angular velocity of its axis as the rotations before it
+        in the chain carry it, and the root's three coordinates shift every segment."""
+        dtype = poses.dtype
+        skeleton = self(poses)
+        b = poses.shape[0]
+        angles = poses[:, 3:]
+        s, c = torch.sin(angles)[..., None, None], torch.cos(angles)[..., None, None]
+        K, K2 = self.angle_skews.to(dtype), self.angle_skews_sq.to(dtype)
+        R = torch.eye(3, dtype=dtype) + s * K + (1 - c) * K2  # (B, 29, 3, 3), as forward
+        rots = skeleton.frames @ self.solid_offsets.to(dtype).transpose(-1, -2)  # (B, J, 3, 3) the chain's own
+        parents = rots[:, _PARENTS]  # (B, 13, 3, 3)
+        eye = torch.eye(3, dtype=dtype).expand(b, 3, 3)
+        before = torch.stack([eye, R[:, 0], R[:, 0] @ R[:, 1]], 1)  # the breast's three angles
+        before = torch.cat([before, torch.stack([parents, parents @ R[:, 3::2]], 2).reshape(b, -1, 3, 3)], 1)
+        axes = torch.stack([K[:, 2, 1], K[:, 0, 2], K[:, 1, 0]], -1)  # (29, 3) unit axes
+        omega = (before @ axes[:, :, None])[..., 0]  # (B, 29, 3)
+        pivots = torch.cat([poses[:, None, 0:3].expand(b, 3, 3), skeleton.starts[:, _ANGLE_SEGMENT[3:]]], 1)
+        velocity = -torch.linalg.cross(omega, pivots, dim=-1)
+        moved = _MOVES.to(dtype)[None, :, None, :]  # (1, J, 1, 29)
+        out = poses.new_zeros(b, N_SEGMENTS, 6, N_PARAMS)
+        out[:, :, 3:, :3] = torch.eye(3, dtype=dtype)
+        out[:, :, :3, 3:] = omega.transpose(1, 2)[:, None] * moved
+        out[:, :, 3:, 3:] = velocity.transpose(1, 2)[:, None] * moved
+        return out
 
     def hull_distance(self, points, rows, homog, slots):
         from torchcap.bodies.simple.hull_distance import SimpleHullDistance
