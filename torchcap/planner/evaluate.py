@@ -89,7 +89,8 @@ def _screen_batch(config: PlanConfig, rigs: list[Rig], body=None) -> ScreenResul
 
     body = make(config.body) if body is None else body
     grid = VoxelGrid.from_bounds(config.active, config.voxel_mm / 1000.0)
-    fit_config = FitConfig(objective=config.objective, max_iterations=config.screen_iterations)
+    # the screen's cost and its measured ranking (docs/planner.md) are those of this many Adam steps
+    fit_config = FitConfig(objective=config.objective, max_iterations=config.screen_iterations, optimiser="adam")
     needs_silhouettes = objective_spec(config.objective).needs_silhouettes
     k = len(rigs)
     error = torch.zeros(k, dtype=torch.float64)
