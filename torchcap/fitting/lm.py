@@ -25,8 +25,10 @@ from dataclasses import dataclass
 
 import torch
 
-#: damping at a fit's start, and its bounds: a row whose damping passes the upper one has stopped moving
-LAMBDA_START, LAMBDA_MIN, LAMBDA_MAX = 1e-3, 1e-9, 1e8
+#: damping at a fit's start, and its bounds: a row whose damping passes the upper one has stopped moving. Started at
+#: 1e-3 (nearly Gauss-Newton), the first step from the previous frame jumped to a nearby worse minimum on early walk
+#: frames (8.4 against 4.6 mm at frame 1, P1+top, 50 mm); 0.1 and 1 both avoid it (docs/accuracy.md#optimiser)
+LAMBDA_START, LAMBDA_MIN, LAMBDA_MAX = 0.1, 1e-9, 1e8
 
 
 @dataclass

@@ -14,8 +14,9 @@ Per fit row, over the row's boundary-voxel centres ``C_i``:
   ever add volume *outside* the body, the hull term is the paper's with a Huber kernel (``huber_m``) for
   centres outside the dummy, so far-away excess volume cannot drag it.
 
-Adam minimises the per-row mean of the objective (the step does not depend on the hull size); the reported
-``D`` is the paper's sum.
+The fit minimises the per-row mean of the objective (the step does not depend on the hull size), by Adam or by
+Levenberg-Marquardt on its residuals (:meth:`FrameLoss.normal`, :mod:`torchcap.fitting.lm`); the reported ``D`` is
+the paper's sum.
 
 An objective is an :class:`Objective` (what it needs, how it batches, its cost and defaults) whose
 :attr:`~Objective.loss` class evaluates it for one frame's targets (a :class:`FrameLoss`). A new objective
