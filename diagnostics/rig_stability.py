@@ -1,7 +1,8 @@
 """Diagnostic: is a rig's measured precision a property of the rig, or of the luck of one frame?
 
     python diagnostics/rig_stability.py [--rigs TRI TRI+top --perturbations 5 --shift-cm 1 --voxel-mm 35
-                                         --objectives paper improved --tracking hypotheses paper --seed 0]
+                                         --objectives paper improved --tracking hypotheses paper --seed 0
+                                         --optimiser adam|lm]
 
 Each rig's cameras are moved by ``--shift-cm`` in a random direction (seeded, so the same on every run),
 ``--perturbations`` times; the walk is rendered, carved and tracked with every objective and tracker through
@@ -68,6 +69,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--objectives", nargs="+", default=["paper", "improved"], help="(default: paper improved)")
     p.add_argument("--tracking", nargs="+", default=["hypotheses", "paper"], help="(default: hypotheses paper)")
     p.add_argument("--seed", type=int, default=0, help="seed of the moves (default: 0)")
+    p.add_argument("--optimiser", choices=["adam", "lm"], help="(default: each objective's own)")
     p.add_argument("--frames", help="frame range a:b[:step] tracked (b excluded; default: all)")
     return p
 
@@ -78,9 +80,9 @@ def main(argv: list[str] | None = None) -> dict[tuple[str, str, str], list[float
     body = SimpleDummy()
     walk = motion("walk", body)
     walk = walk[select_frames(list(range(len(walk))), args.frames)]
-    print(f"| rig | objective | tracking | unmoved | {args.perturbations} rigs moved by {args.shift_cm:g} cm "
-          "| spread |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(f"| rig | objective | optimiser | tracking | unmoved | {args.perturbations} rigs moved by "
+          f"{args.shift_cm:g} cm | spread |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     out = {}
     for name in args.rigs:
         rig = preset(name)
@@ -88,11 +90,11 @@ def main(argv: list[str] | None = None) -> dict[tuple[str, str, str], list[float
         rigs = [rig] + [moved(rig, args.shift_cm / 100, gen) for _ in range(args.perturbations)]
         for objective in args.objectives:
             for tracking in args.tracking:
-                means = tracked_means(body, walk, rigs, args.voxel_mm, FitConfig(objective=objective,
-                                                                                 tracking=tracking))
+                config = FitConfig(objective=objective, tracking=tracking, optimiser=args.optimiser)
+                means = tracked_means(body, walk, rigs, args.voxel_mm, config)
                 out[name, objective, tracking] = means
                 spread = max(means[1:]) - min(means[1:])
-                print(f"| {name} | {objective} | {tracking} | {means[0]:.2f} | "
+                print(f"| {name} | {objective} | {args.optimiser or 'default'} | {tracking} | {means[0]:.2f} | "
                       + ", ".join(f"{m:.2f}" for m in means[1:]) + f" | {spread:.2f} |", flush=True)
     return out
 

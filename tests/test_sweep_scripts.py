@@ -65,11 +65,11 @@ def test_rig_stability_moves_every_camera_by_the_shift_and_tabulates(capsys):
     assert torch.allclose((centre(shifted) - centre(rig)).norm(dim=-1), torch.full((3,), 0.01, dtype=torch.float64))
     assert torch.equal(shifted.R, rig.R) and torch.equal(shifted.K, rig.K)
     out = script.main(["--rigs", "TRI", "--perturbations", "2", "--voxel-mm", "100", "--frames", "0:2",
-                       "--objectives", "paper", "--tracking", "paper"])
+                       "--objectives", "paper", "--tracking", "paper", "--optimiser", "lm"])
     rows = table_rows(capsys.readouterr().out)
-    assert [row[:3] for row in rows] == [["TRI", "paper", "paper"]] and len(out["TRI", "paper", "paper"]) == 3
+    assert [row[:4] for row in rows] == [["TRI", "paper", "lm", "paper"]] and len(out["TRI", "paper", "paper"]) == 3
     means = out["TRI", "paper", "paper"]
-    assert rows[0][5] == f"{max(means[1:]) - min(means[1:]):.2f}"
+    assert rows[0][6] == f"{max(means[1:]) - min(means[1:]):.2f}"
 
 
 def test_limb_widths_runs(capsys):
