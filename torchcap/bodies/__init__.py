@@ -76,6 +76,11 @@ def motion_names(body_name: str = "simple") -> tuple[str, ...]:
     return _shared(body_name).motion_names()
 
 
+def linearises(body_name: str) -> bool:
+    """Can the body be fitted with ``optimiser = "lm"`` (:attr:`~torchcap.bodies.base.Body.linearises`)?"""
+    return _shared(body_name).linearises
+
+
 def segment_names(body_name: str) -> tuple[str, ...]:
     return tuple(_shared(body_name).segment_names)
 

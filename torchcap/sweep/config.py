@@ -413,9 +413,9 @@ def parse_config(raw: dict, base: str | Path = ".", where: str = "sweep config",
     subjects = _parse_subjects(raw.get("subjects", ["nominal"]), body, where)
     objectives, fit = _parse_fit(fit_table, where, len(segment_names(body)))
     if fit.get("optimiser") == "lm":
-        from torchcap.bodies import make
+        from torchcap.bodies import linearises
 
-        if not make(body).linearises:
+        if not linearises(body):
             _fail(where, "fit.optimiser", f"\"lm\" needs a body whose hull distances linearise; the {body} body "
                   "is fitted with \"adam\"")
     run = raw.get("run", {})
